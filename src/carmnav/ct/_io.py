@@ -1,0 +1,245 @@
+"""Read and write CT and label volumes: NIfTI (nibabel), DICOM series, NRRD and MetaImage (SimpleITK).
+
+Every reader returns the array indexed (i, j, k) and ``ct_from_voxel`` in RAS+ mm with the file's full
+direction cosines. ITK-based formats are LPS+; they are converted with ``ras_from_lps = diag(-1, -1, 1, 1)``.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import os
+import tempfile
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from carmnav.ct._volume import LabelMap, Volume
+from carmnav.errors import LabelError, VolumeFileError
+
+__all__ = [
+    "RAS_FROM_LPS",
+    "load_volume",
+    "load_labels",
+    "read_label_table",
+    "save_volume",
+    "save_labels",
+    "write_label_table",
+    "atomic_write",
+]
+
+RAS_FROM_LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
+_NIFTI = (".nii", ".nii.gz")
+_ITK = (".nrrd", ".nhdr", ".mha", ".mhd")
+
+
+def _suffix(path: Path) -> str:
+    name = path.name.lower()
+    if name.endswith(".nii.gz"):
+        return ".nii.gz"
+    return path.suffix.lower()
+
+
+def _read_array(path) -> tuple[np.ndarray, np.ndarray]:
+    path = Path(path)
+    if not path.exists():
+        raise VolumeFileError(f"{path}: no such file or directory")
+    if path.is_dir():
+        return _read_dicom_series(path)
+    suffix = _suffix(path)
+    if suffix in _NIFTI:
+        return _read_nifti(path)
+    if suffix in _ITK:
+        return _read_itk(path)
+    if suffix in (".dcm", ""):
+        return _read_dicom_series(path.parent)
+    raise VolumeFileError(
+        f"{path}: unknown volume format {suffix!r}; use NIfTI (.nii, .nii.gz), NRRD, MetaImage (.mha/.mhd) "
+        "or a folder holding one DICOM series"
+    )
+
+
+def _read_nifti(path: Path):
+    import nibabel as nib
+
+    try:
+        img = nib.load(str(path))
+        data = np.asanyarray(img.dataobj)
+    except (OSError, EOFError, ValueError, zlib.error, gzip.BadGzipFile, nib.filebasedimages.ImageFileError) as e:
+        raise VolumeFileError(f"{path}: not a readable NIfTI file ({type(e).__name__}: {e})") from None
+    except Exception as e:  # nibabel raises assorted errors on corrupt headers
+        raise VolumeFileError(f"{path}: not a readable NIfTI file ({type(e).__name__}: {e})") from None
+    data = np.squeeze(data) if data.ndim > 3 else data
+    if data.ndim != 3:
+        raise VolumeFileError(
+            f"{path}: not a 3D volume (data shape {data.shape}); give a single 3D CT, not a 2D image or a series"
+        )
+    return np.asarray(data), np.asarray(img.affine, dtype=float)
+
+
+def _sitk_to_array(img, source: str):
+    import SimpleITK as sitk
+
+    if img.GetDimension() != 3 or img.GetNumberOfComponentsPerPixel() != 1:
+        raise VolumeFileError(
+            f"{source}: not a scalar 3D volume (dimension {img.GetDimension()}, "
+            f"{img.GetNumberOfComponentsPerPixel()} components)"
+        )
+    arr = sitk.GetArrayFromImage(img).transpose(2, 1, 0)  # (k, j, i) -> (i, j, k)
+    direction = np.array(img.GetDirection(), dtype=float).reshape(3, 3)
+    spacing = np.array(img.GetSpacing(), dtype=float)
+    lps_from_voxel = np.eye(4)
+    lps_from_voxel[:3, :3] = direction * spacing
+    lps_from_voxel[:3, 3] = img.GetOrigin()
+    return arr, RAS_FROM_LPS @ lps_from_voxel
+
+
+def _read_itk(path: Path):
+    import SimpleITK as sitk
+
+    try:
+        img = sitk.ReadImage(str(path))
+    except RuntimeError as e:
+        msg = str(e).strip().splitlines()[-1] if str(e).strip() else "unreadable"
+        raise VolumeFileError(f"{path}: not a readable image ({msg})") from None
+    return _sitk_to_array(img, str(path))
+
+
+def _read_dicom_series(folder: Path):
+    import SimpleITK as sitk
+
+    reader = sitk.ImageSeriesReader()
+    try:
+        ids = reader.GetGDCMSeriesIDs(str(folder))
+    except RuntimeError:
+        ids = ()
+    if not ids:
+        raise VolumeFileError(f"{folder}: no DICOM series found in this folder")
+    if len(ids) > 1:
+        raise VolumeFileError(f"{folder}: {len(ids)} DICOM series found; put one series per folder")
+    files = reader.GetGDCMSeriesFileNames(str(folder), ids[0])
+    reader.SetFileNames(files)
+    try:
+        img = reader.Execute()
+    except RuntimeError as e:
+        raise VolumeFileError(f"{folder}: DICOM series could not be read ({str(e).strip()[:200]})") from None
+    if img.GetDimension() == 3 and img.GetSize()[2] < 2:
+        raise VolumeFileError(f"{folder}: the DICOM series has a single slice; a CT volume needs several")
+    return _sitk_to_array(img, str(folder))
+
+
+def load_volume(path, name: str | None = None) -> Volume:
+    """Load a CT volume (HU) from NIfTI, NRRD, MetaImage or a DICOM series folder.
+
+    Raises :class:`~carmnav.errors.VolumeFileError` with the reason when the file cannot be used.
+    """
+    arr, affine = _read_array(path)
+    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        raise VolumeFileError(f"{path}: voxel type {arr.dtype} is not numeric")
+    return Volume(arr.astype(np.float32), affine, name=name or Path(path).name)
+
+
+def read_label_table(path) -> dict[int, str]:
+    """Read a label table: CSV with columns ``id`` and ``name`` (or TotalSegmentator's ``structure``)."""
+    path = Path(path)
+    if not path.exists():
+        raise LabelError(f"{path}: label table not found")
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise LabelError(f"{path}: not a readable CSV label table ({e})") from None
+    if not rows:
+        raise LabelError(f"{path}: label table is empty")
+    keys = set(rows[0].keys())
+    name_key = "name" if "name" in keys else "structure" if "structure" in keys else None
+    if "id" not in keys or name_key is None:
+        raise LabelError(f"{path}: label table needs columns 'id' and 'name' (or 'structure'); has {sorted(keys)}")
+    out = {}
+    for r in rows:
+        try:
+            out[int(r["id"])] = str(r[name_key]).strip()
+        except (TypeError, ValueError):
+            raise LabelError(f"{path}: label id {r['id']!r} is not an integer") from None
+    return out
+
+
+def load_labels(path, names=None) -> LabelMap:
+    """Load a label volume. ``names``: a dict id -> name, a CSV path, or None (a ``labels.csv`` beside it)."""
+    arr, affine = _read_array(path)
+    if names is None:
+        csv_path = Path(path).parent / "labels.csv"
+        names = read_label_table(csv_path) if csv_path.exists() else {}
+    elif isinstance(names, str | os.PathLike):
+        names = read_label_table(names)
+    if np.issubdtype(arr.dtype, np.floating):
+        if not np.all(np.isfinite(arr)) or not np.all(arr == np.round(arr)):
+            raise VolumeFileError(f"{path}: label values must be integers")
+    return LabelMap(arr.astype(np.int32), affine, names)
+
+
+def atomic_write(path, write_fn, suffix: str | None = None) -> Path:
+    """Write a file atomically: ``write_fn(tmp_path)`` writes to a temporary file in the same folder, which then
+    replaces ``path``. A failure leaves any existing file untouched."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sfx = suffix if suffix is not None else "".join(path.suffixes) or ".tmp"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=sfx, dir=path.parent)
+    os.close(fd)
+    try:
+        write_fn(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _save_array(arr, affine, path, dtype):
+    path = Path(path)
+    suffix = _suffix(path)
+    if suffix in _NIFTI:
+        import nibabel as nib
+
+        img = nib.Nifti1Image(np.asarray(arr, dtype=dtype), affine)
+        img.set_qform(affine, code=1)
+        img.set_sform(affine, code=1)
+        return atomic_write(path, lambda p: nib.save(img, str(p)), suffix=suffix)
+    if suffix in _ITK:
+        import SimpleITK as sitk
+
+        lps = RAS_FROM_LPS @ affine
+        spacing = np.linalg.norm(lps[:3, :3], axis=0)
+        img = sitk.GetImageFromArray(np.asarray(arr, dtype=dtype).transpose(2, 1, 0))
+        img.SetSpacing(spacing.tolist())
+        img.SetDirection((lps[:3, :3] / spacing).ravel().tolist())
+        img.SetOrigin(lps[:3, 3].tolist())
+        return atomic_write(path, lambda p: sitk.WriteImage(img, str(p)), suffix=suffix)
+    raise VolumeFileError(f"{path}: cannot write format {suffix!r}; use .nii.gz, .nrrd or .mha")
+
+
+def save_volume(volume: Volume, path, dtype=np.int16) -> Path:
+    """Write a volume (HU, default int16) to NIfTI, NRRD or MetaImage, atomically."""
+    return _save_array(np.round(volume.hu) if np.issubdtype(dtype, np.integer) else volume.hu, volume.ct_from_voxel,
+                       path, dtype)
+
+
+def save_labels(label_map: LabelMap, path) -> Path:
+    """Write a label map (uint8 if it fits, else int32) to NIfTI, NRRD or MetaImage, atomically."""
+    dtype = np.uint8 if label_map.labels.max(initial=0) < 256 and label_map.labels.min(initial=0) >= 0 else np.int32
+    return _save_array(label_map.labels, label_map.ct_from_voxel, path, dtype)
+
+
+def write_label_table(names: dict[int, str], path) -> Path:
+    """Write an ``id,name`` CSV label table atomically."""
+
+    def _write(p):
+        with open(p, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["id", "name"])
+            for k in sorted(names):
+                w.writerow([k, names[k]])
+
+    return atomic_write(path, _write, suffix=".csv")

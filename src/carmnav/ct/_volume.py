@@ -1,0 +1,143 @@
+"""The ``Volume`` and ``LabelMap`` types: a 3D array on a grid placed in the CT frame (RAS+, mm)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from carmnav.errors import LabelError, VolumeFileError
+
+__all__ = ["Volume", "LabelMap", "validate_affine"]
+
+
+def validate_affine(ct_from_voxel, source: str = "volume") -> np.ndarray:
+    """Check a 4x4 voxel-to-CT affine (finite, invertible, affine last row) and return it as float64."""
+    a = np.asarray(ct_from_voxel, dtype=float)
+    if a.shape != (4, 4):
+        raise VolumeFileError(f"{source}: affine must be 4x4, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise VolumeFileError(f"{source}: affine contains NaN or infinite values; fix the file's header")
+    if not np.allclose(a[3], [0, 0, 0, 1]):
+        raise VolumeFileError(f"{source}: affine last row must be [0, 0, 0, 1]")
+    det = np.linalg.det(a[:3, :3])
+    if abs(det) < 1e-9:
+        raise VolumeFileError(
+            f"{source}: affine is singular (determinant {det:.3g}): zero voxel spacing or repeated axes; "
+            "fix the file's header (pixdim / direction cosines)"
+        )
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Volume:
+    """A CT volume.
+
+    hu : ndarray (I, J, K), float32 Hounsfield units, indexed by voxel (i, j, k).
+    ct_from_voxel : 4x4 affine mapping voxel indices (centres at integers) to the CT frame (RAS+, mm),
+        direction cosines included.
+    """
+
+    hu: np.ndarray
+    ct_from_voxel: np.ndarray
+    name: str = "volume"
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self):
+        hu = np.asarray(self.hu)
+        if hu.ndim != 3:
+            raise VolumeFileError(f"{self.name}: a CT volume must be 3D, got {hu.ndim}D data of shape {hu.shape}")
+        if hu.size == 0 or min(hu.shape) < 1:
+            raise VolumeFileError(f"{self.name}: the volume is empty (shape {hu.shape})")
+        hu = hu.astype(np.float32, copy=False)
+        if not np.all(np.isfinite(hu)):
+            n_bad = int(np.count_nonzero(~np.isfinite(hu)))
+            raise VolumeFileError(
+                f"{self.name}: {n_bad} voxels are NaN or infinite; replace them (e.g. by -1000 HU) before use"
+            )
+        hu.setflags(write=False)
+        object.__setattr__(self, "hu", hu)
+        object.__setattr__(self, "ct_from_voxel", validate_affine(self.ct_from_voxel, self.name))
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.hu.shape)
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """Voxel spacing (3,), mm, along i, j, k."""
+        return np.linalg.norm(self.ct_from_voxel[:3, :3], axis=0)
+
+    @property
+    def voxel_from_ct(self) -> np.ndarray:
+        return np.linalg.inv(self.ct_from_voxel)
+
+    def corners_ct(self) -> np.ndarray:
+        """(8, 3) CT-frame positions of the outer voxel faces' corners (the volume's box)."""
+        n = np.array(self.shape, dtype=float)
+        ijk = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=float)
+        ijk = ijk * n - 0.5
+        return ijk @ self.ct_from_voxel[:3, :3].T + self.ct_from_voxel[:3, 3]
+
+    def centre_ct(self) -> np.ndarray:
+        """The CT-frame centre of the volume's box, mm."""
+        c = (np.array(self.shape, dtype=float) - 1) / 2
+        return self.ct_from_voxel[:3, :3] @ c + self.ct_from_voxel[:3, 3]
+
+    def orientation_code(self) -> str:
+        """Three letters (e.g. "RAS", "LAS") naming the CT direction each voxel axis points to."""
+        letters = (("L", "R"), ("P", "A"), ("I", "S"))
+        out = []
+        for col in self.ct_from_voxel[:3, :3].T:
+            ax = int(np.argmax(np.abs(col)))
+            out.append(letters[ax][1] if col[ax] > 0 else letters[ax][0])
+        return "".join(out)
+
+
+@dataclass(frozen=True, eq=False)
+class LabelMap:
+    """An integer label volume on a grid, with names.
+
+    labels : ndarray (I, J, K) of non-negative integers (0 = background).
+    ct_from_voxel : 4x4 affine as for :class:`Volume`.
+    names : dict id -> structure name (e.g. 29 -> "vertebrae_L3").
+    """
+
+    labels: np.ndarray
+    ct_from_voxel: np.ndarray
+    names: dict[int, str] = field(default_factory=dict)
+
+    def __post_init__(self):
+        lab = np.asarray(self.labels)
+        if lab.ndim != 3:
+            raise VolumeFileError(f"a label map must be 3D, got shape {lab.shape}")
+        if not np.issubdtype(lab.dtype, np.integer):
+            if not np.all(np.isfinite(lab)) or not np.all(lab == np.round(lab)):
+                raise VolumeFileError("label map values must be integers")
+            lab = lab.astype(np.int32)
+        lab.setflags(write=False)
+        object.__setattr__(self, "labels", lab)
+        object.__setattr__(self, "ct_from_voxel", validate_affine(self.ct_from_voxel, "label map"))
+        object.__setattr__(self, "names", {int(k): str(v) for k, v in self.names.items()})
+
+    def id_of(self, name: str) -> int:
+        """Label id of a structure name; raises :class:`LabelError` listing close names when unknown."""
+        for k, v in self.names.items():
+            if v == name:
+                return k
+        import difflib
+
+        close = difflib.get_close_matches(name, list(self.names.values()), n=5, cutoff=0.5)
+        hint = f" Did you mean {', '.join(close)}?" if close else ""
+        raise LabelError(f"unknown label name {name!r} ({len(self.names)} names known).{hint}")
+
+    def mask(self, name_or_ids) -> np.ndarray:
+        """Boolean (I, J, K) mask of one name, one id, or a list of them."""
+        items = name_or_ids if isinstance(name_or_ids, list | tuple | set) else [name_or_ids]
+        ids = [self.id_of(x) if isinstance(x, str) else int(x) for x in items]
+        return np.isin(self.labels, ids)
+
+    def present(self) -> dict[int, str]:
+        """Names of the labels that have at least one voxel."""
+        ids = np.unique(self.labels)
+        return {int(i): self.names.get(int(i), f"label_{int(i)}") for i in ids if i != 0}
