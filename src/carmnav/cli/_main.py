@@ -1,0 +1,46 @@
+"""Entry point: builds the typer app from the stage modules and maps user errors to exit code 2."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import typer
+
+from carmnav.errors import InputError
+
+# Each module defines ``register(app)`` adding its commands. Keep one line per stage.
+COMMAND_MODULES = (
+    "carmnav.cli._info",
+    "carmnav.cli._phantom",
+    "carmnav.cli._demo",
+)
+
+app = typer.Typer(
+    name="carmnav",
+    help="Plan and guide a mobile C-arm so that one X-ray exposure gives the desired view.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(_name).register(app)
+
+
+def fail(message: str) -> None:
+    """Print a one-line error and exit with code 2."""
+    typer.echo(f"carmnav: error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the CLI; an :class:`InputError` becomes ``carmnav: error: ...`` on stderr and exit code 2."""
+    try:
+        app(args=argv, standalone_mode=True)
+    except InputError as e:
+        typer.echo(f"carmnav: error: {e}", err=True)
+        sys.exit(2)
+    except FileNotFoundError as e:
+        typer.echo(f"carmnav: error: {e.filename or e}: no such file", err=True)
+        sys.exit(2)
