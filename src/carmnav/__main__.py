@@ -1,0 +1,3 @@
+from carmnav.cli import main
+
+main()
