@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from carmnav.errors import GeometryError
-from carmnav.geometry._transforms import make_transform
+from carmnav.geometry._transforms import check_rigid, make_transform
 
 __all__ = ["SourcePose", "beam_frame", "source_pose_from_transform", "transform_from_source_pose"]
 
@@ -66,15 +66,17 @@ def _unit(direction) -> np.ndarray:
 def beam_frame(direction, roll_rad: float = 0.0) -> np.ndarray:
     """3x3 rotation ``tracker_from_source`` whose +z column is the unit beam ``direction``, with ``roll_rad``."""
     d = _unit(direction)
-    z = np.array([0.0, 0.0, 1.0])
-    c = float(d @ z)
-    if c < -1 + 1e-12:
-        r0 = np.diag([1.0, -1.0, -1.0])
+    # Axis-angle form R = c I + s [a]x + (1 - c) a a^T with c = d_z, s = |z x d| and unit axis a = z x d / s.
+    # Every term is computed without cancellation, so R stays orthonormal to rounding even for beams just off
+    # straight down (the Rodrigues form with 1 / (1 + c) loses about 1e-6 of orthonormality at 1e-5 rad).
+    c = float(d[2])
+    s = float(np.hypot(d[0], d[1]))
+    if s == 0.0:
+        r0 = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
     else:
-        # Rodrigues for the minimal rotation z -> d: R = I + [v]x + [v]x^2 / (1 + c), v = z x d.
-        v = np.cross(z, d)
-        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-        r0 = np.eye(3) + vx + vx @ vx / (1.0 + c)
+        a = np.array([-d[1], d[0], 0.0]) / s
+        ax = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        r0 = c * np.eye(3) + s * ax + (1.0 - c) * np.outer(a, a)
     cr, sr = np.cos(roll_rad), np.sin(roll_rad)
     roll_about_z = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1.0]])
     return r0 @ roll_about_z
@@ -96,7 +98,7 @@ def transform_from_source_pose(pose: SourcePose) -> np.ndarray:
 
 def source_pose_from_transform(tracker_from_source: np.ndarray) -> SourcePose:
     """Inverse of :func:`transform_from_source_pose` (roll in (-pi, pi])."""
-    t = np.asarray(tracker_from_source, dtype=float)
+    t = check_rigid(tracker_from_source, "tracker_from_source")
     d = t[:3, 2] / np.linalg.norm(t[:3, 2])
     r0 = beam_frame(d, 0.0)
     rel = r0.T @ t[:3, :3]  # rotation about z by roll

@@ -35,15 +35,35 @@ def make_transform(rotation=None, translation_mm=None) -> np.ndarray:
     return t
 
 
+def _finite(values, what: str, size: int | None = 3) -> np.ndarray:
+    try:
+        arr = np.asarray(values, dtype=float)
+        if size is not None:
+            arr = arr.reshape(size)
+    except (TypeError, ValueError):
+        raise GeometryError(f"{what} must be {size} numbers, got {values!r}") from None
+    if not np.all(np.isfinite(arr)):
+        raise GeometryError(f"{what} contains NaN or infinite values: {arr.tolist()}")
+    return arr
+
+
 def from_rotvec(rotvec_rad, translation_mm=None) -> np.ndarray:
     """Transform from a rotation vector (axis times angle, rad) and a translation (mm)."""
-    rot = Rotation.from_rotvec(np.asarray(rotvec_rad, dtype=float).reshape(3)).as_matrix()
+    rot = Rotation.from_rotvec(_finite(rotvec_rad, "rotation vector")).as_matrix()
+    if translation_mm is not None:
+        translation_mm = _finite(translation_mm, "translation")
     return make_transform(rot, translation_mm)
 
 
 def from_euler(seq: str, angles_rad, translation_mm=None) -> np.ndarray:
     """Transform from Euler angles (rad) in scipy's ``seq`` convention (lower case: extrinsic, upper: intrinsic)."""
-    rot = Rotation.from_euler(seq, np.asarray(angles_rad, dtype=float)).as_matrix()
+    angles = _finite(angles_rad, "Euler angles", size=None)
+    try:
+        rot = Rotation.from_euler(seq, angles).as_matrix()
+    except ValueError as e:
+        raise GeometryError(f"Euler sequence {seq!r} with angles {angles.tolist()} is invalid: {e}") from None
+    if translation_mm is not None:
+        translation_mm = _finite(translation_mm, "translation")
     return make_transform(rot, translation_mm)
 
 
@@ -87,6 +107,11 @@ def apply_direction(a_from_b: np.ndarray, d_b) -> np.ndarray:
 
 def interpolate(a_from_b0: np.ndarray, a_from_b1: np.ndarray, t: float) -> np.ndarray:
     """Pose between two poses: rotation by slerp, translation linearly; ``t`` in [0, 1]."""
+    t = float(t)
+    if not 0.0 <= t <= 1.0:
+        raise GeometryError(f"interpolation parameter t must be in [0, 1], got {t}")
+    a_from_b0 = check_rigid(a_from_b0, "first pose")
+    a_from_b1 = check_rigid(a_from_b1, "second pose")
     rots = Rotation.from_matrix(np.stack([a_from_b0[:3, :3], a_from_b1[:3, :3]]))
     rot = Slerp([0.0, 1.0], rots)([float(t)]).as_matrix()[0]
     trans = (1 - t) * a_from_b0[:3, 3] + t * a_from_b1[:3, 3]
@@ -94,9 +119,15 @@ def interpolate(a_from_b0: np.ndarray, a_from_b1: np.ndarray, t: float) -> np.nd
 
 
 def rotation_angle(a_from_b: np.ndarray) -> float:
-    """Angle (rad, in [0, pi]) of the rotation part."""
-    c = (np.trace(a_from_b[:3, :3]) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    """Angle (rad, in [0, pi]) of the rotation part.
+
+    Computed as ``atan2(|sin|, cos)`` from the antisymmetric part and the trace, so it keeps its relative
+    precision near 0 (where ``arccos`` of the trace loses all digits below about 1e-8 rad).
+    """
+    r = np.asarray(a_from_b, dtype=float)[:3, :3]
+    c = (np.trace(r) - 1.0) / 2.0
+    s = 0.5 * np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return float(np.arctan2(s, c))
 
 
 def check_rigid(a_from_b, name: str = "transform", tol: float = 1e-6) -> np.ndarray:
