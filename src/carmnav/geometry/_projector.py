@@ -24,6 +24,20 @@ __all__ = ["Projector", "MAX_DETECTOR_PIXELS"]
 MAX_DETECTOR_PIXELS = 8192 * 8192
 
 
+def _floats(value, what: str, n: int | None):
+    """``float(value)`` (n None) or a tuple of n floats, with a :class:`GeometryError` when it is neither."""
+    try:
+        if n is None:
+            return float(value)
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError, OverflowError):
+        want = "a number" if n is None else f"{n} numbers"
+        raise GeometryError(f"{what} must be {want}, got {value!r}") from None
+    if len(out) != n:
+        raise GeometryError(f"{what} must be {n} numbers, got {value!r}")
+    return out
+
+
 @dataclass(frozen=True)
 class Projector:
     """A pinhole X-ray imager posed in the tracker frame.
@@ -42,12 +56,12 @@ class Projector:
     tracker_from_source: np.ndarray = field(default_factory=lambda: np.eye(4))
 
     def __post_init__(self):
-        sdd = float(self.sdd_mm)
+        sdd = _floats(self.sdd_mm, "source-to-detector distance", None)
         if not np.isfinite(sdd) or sdd <= 0:
             raise GeometryError(f"source-to-detector distance must be a positive number of mm, got {self.sdd_mm}")
         try:
             rows, cols = (int(s) for s in self.size_px)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise GeometryError(f"detector size must be (rows, cols), got {self.size_px}") from None
         if rows < 1 or cols < 1:
             raise GeometryError(f"detector size must be at least 1x1 pixels, got {rows}x{cols}")
@@ -56,13 +70,13 @@ class Projector:
                 f"detector of {rows}x{cols} pixels is larger than the {MAX_DETECTOR_PIXELS} pixel limit; "
                 "use a smaller size or a coarser spacing"
             )
-        sp = tuple(float(s) for s in self.pixel_spacing_mm)
+        sp = _floats(self.pixel_spacing_mm, "pixel spacing", 2)
         if len(sp) != 2 or not all(np.isfinite(s) and s > 0 for s in sp):
             raise GeometryError(f"pixel spacing must be two positive numbers of mm, got {self.pixel_spacing_mm}")
         pp = self.principal_point_px
         if pp is None:
             pp = ((cols - 1) / 2.0, (rows - 1) / 2.0)
-        pp = tuple(float(p) for p in pp)
+        pp = _floats(pp, "principal point", 2)
         if len(pp) != 2 or not all(np.isfinite(pp)):
             raise GeometryError(f"principal point must be two finite numbers (u, v), got {pp}")
         pose = check_rigid(self.tracker_from_source, "tracker_from_source")
