@@ -146,10 +146,13 @@ def read_label_table(path) -> dict[int, str]:
     if not path.exists():
         raise LabelError(f"{path}: label table not found")
     try:
-        with open(path, newline="") as f:
+        # utf-8-sig: spreadsheet exports start with a byte-order mark that would hide the first column's name.
+        with open(path, newline="", encoding="utf-8-sig") as f:
             rows = list(csv.DictReader(f))
     except (UnicodeDecodeError, csv.Error) as e:
         raise LabelError(f"{path}: not a readable CSV label table ({e})") from None
+    except OSError as e:
+        raise LabelError(f"{path}: label table cannot be read ({e.strerror or e})") from None
     if not rows:
         raise LabelError(f"{path}: label table is empty")
     keys = set(rows[0].keys())

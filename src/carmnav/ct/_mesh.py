@@ -37,7 +37,10 @@ def _marching(values: np.ndarray, level: float, ct_from_voxel: np.ndarray, step:
     verts, faces, _, _ = marching_cubes(padded, level=level, step_size=step, allow_degenerate=False)
     verts -= 1.0
     v = verts @ ct_from_voxel[:3, :3].T + ct_from_voxel[:3, 3]
-    if np.linalg.det(ct_from_voxel[:3, :3]) < 0:
+    # scikit-image winds the triangles clockwise seen from the low-value (outer) side, i.e. its right-hand-rule
+    # normals point into the object in index space. Reverse them for outward normals, unless the affine is
+    # left-handed (LAS, ...), which mirrors the winding once more.
+    if np.linalg.det(ct_from_voxel[:3, :3]) > 0:
         faces = faces[:, ::-1]
     return Mesh(v, faces.astype(np.int64))
 
@@ -82,34 +85,56 @@ def write_ply(mesh: Mesh, path) -> None:
 
 
 def read_ply(path) -> Mesh:
-    """Read a binary little-endian triangle PLY written by :func:`write_ply` (x, y, z, optional rgb)."""
-    with open(path, "rb") as fh:
-        data = fh.read()
+    """Read a binary little-endian triangle PLY written by :func:`write_ply` (x, y, z, optional rgb).
+
+    Raises :class:`~carmnav.errors.InputError` naming the problem for a missing, truncated or unsupported file.
+    """
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as e:
+        raise InputError(f"{path}: PLY file cannot be read ({e.strerror or e})") from None
     end = data.find(b"end_header\n")
     if not data.startswith(b"ply") or end < 0:
-        raise InputError(f"{path}: not a PLY file")
+        raise InputError(f"{path}: not a PLY file (no 'ply' magic or no 'end_header')")
     header = data[:end].decode("ascii", "replace").splitlines()
     if "format binary_little_endian 1.0" not in header:
         raise InputError(f"{path}: only binary little-endian PLY is supported")
     nv = nf = 0
     props = []
     frame = "ct"
-    for line in header:
-        parts = line.split()
-        if parts[:2] == ["element", "vertex"]:
-            nv = int(parts[2])
-        elif parts[:2] == ["element", "face"]:
-            nf = int(parts[2])
-        elif parts[:1] == ["property"] and parts[1] != "list" and nf == 0:
-            props.append(parts[2])
-        elif parts[:2] == ["comment", "frame"]:
-            frame = parts[2]
-    has_color = "red" in props
+    try:
+        for line in header:
+            parts = line.split()
+            if parts[:2] == ["element", "vertex"]:
+                nv = int(parts[2])
+            elif parts[:2] == ["element", "face"]:
+                nf = int(parts[2])
+            elif parts[:1] == ["property"] and parts[1] != "list" and nf == 0:
+                props.append(parts[2])
+            elif parts[:2] == ["comment", "frame"]:
+                frame = parts[2]
+    except (IndexError, ValueError):
+        raise InputError(f"{path}: malformed PLY header line {line!r}") from None
+    if nv < 0 or nf < 0:
+        raise InputError(f"{path}: negative element count in the PLY header")
+    if props[:3] != ["x", "y", "z"] or props[3:] not in ([], ["red", "green", "blue"]):
+        raise InputError(f"{path}: vertex properties {props} are not supported; write_ply gives x y z [red green blue]")
+    has_color = bool(props[3:])
     vdt = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")] + ([("r", "u1"), ("g", "u1"), ("b", "u1")] if has_color else [])
+    fdt = np.dtype([("n", "u1"), ("i", "<i4", (3,))])
     off = end + len(b"end_header\n")
+    need = off + nv * np.dtype(vdt).itemsize + nf * fdt.itemsize
+    if len(data) < need:
+        raise InputError(f"{path}: PLY file is truncated ({len(data)} bytes, the header announces {need})")
     vrec = np.frombuffer(data, dtype=vdt, count=nv, offset=off)
     off += vrec.nbytes
-    frec = np.frombuffer(data, dtype=[("n", "u1"), ("i", "<i4", (3,))], count=nf, offset=off)
+    frec = np.frombuffer(data, dtype=fdt, count=nf, offset=off)
+    if np.any(frec["n"] != 3):
+        raise InputError(f"{path}: only triangle faces are supported")
+    faces = frec["i"].astype(np.int64)
+    if faces.size and (faces.min() < 0 or faces.max() >= nv):
+        raise InputError(f"{path}: face vertex indices out of range 0..{nv - 1}")
     verts = np.stack([vrec["x"], vrec["y"], vrec["z"]], axis=1).astype(float)
     colors = np.stack([vrec["r"], vrec["g"], vrec["b"]], axis=1) if has_color else None
-    return Mesh(verts, frec["i"].astype(np.int64), colors, frame)
+    return Mesh(verts, faces.reshape(-1, 3), colors, frame)

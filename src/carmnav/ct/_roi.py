@@ -39,7 +39,11 @@ def roi(label_map: LabelMap, name: str | int) -> ROI:
     label_id = label_map.id_of(name) if isinstance(name, str) else int(name)
     ijk = np.argwhere(label_map.labels == label_id)
     if len(ijk) == 0:
-        raise LabelError(f"label {name!r} (id {label_id}) is in the table but has no voxels in this label map")
+        if label_id in label_map.names:
+            raise LabelError(f"label {name!r} (id {label_id}) is in the table but has no voxels in this label map")
+        present = sorted(label_map.present())
+        raise LabelError(f"label id {label_id} is neither named in the table nor present in this label map; "
+                         f"ids present: {present[:20]}{' ...' if len(present) > 20 else ''}")
     a = label_map.ct_from_voxel
     p = ijk.astype(float) @ a[:3, :3].T + a[:3, 3]
     centre = p.mean(axis=0)
