@@ -1,0 +1,319 @@
+"""``plan_view``: the paper's Algorithm 1 (``method="paper"``) and the default constrained optimisation."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from carmnav.geometry import SourcePose, make_transform, source_pose_from_transform
+from carmnav.planning._candidates import Candidates, costs, evaluate_collisions, evaluate_hands, make_candidates
+from carmnav.planning._clearance import cone_shape
+from carmnav.planning._request import PlanningError, PlanRequest
+
+__all__ = ["Plan", "plan_view", "METHODS"]
+
+METHODS = ("optimal", "paper")
+_DIST_STEP_MM = 5.0
+_ANGLE_STEP_RAD = np.deg2rad(1.0)
+
+
+@dataclass
+class Plan:
+    """A planned source pose (tracker frame).
+
+    source_pose : the paper's [x, y, z, alpha, beta, gamma] + roll.
+    tracker_from_source : 4x4.
+    distance_mm : source to ROI centre; tilt_rad : beam off the wanted direction; roll_rad.
+    mode : "translation" (the source moved along the wanted beam only) or "rotation" (the beam tilted), or
+        "optimal" for the default method's continuous optimum (``mode_detail`` tells which it amounts to).
+    clearances_mm : each hand to the cone ("hand_<i>"), housings to surface and table.
+    cost : the soft cost terms and "total".
+    rejected : why candidates were rejected (constraint name -> count) and notes.
+    joints_fixed_base, joints_mobile_base : IK results (carmnav.kinematics) or None without a device.
+    trace : evaluated candidates for figures: arrays "distance", "tilt", "feasible", "source".
+    """
+
+    source_pose: SourcePose
+    tracker_from_source: np.ndarray
+    distance_mm: float
+    tilt_rad: float
+    roll_rad: float
+    mode: str
+    method: str
+    clearances_mm: dict
+    cost: dict
+    rejected: dict
+    projector: object
+    joints_fixed_base: object = None
+    joints_mobile_base: object = None
+    tracker_from_base: np.ndarray | None = None
+    time_s: float = 0.0
+    trace: dict = field(default_factory=dict)
+
+
+def _hard_constraints(request: PlanRequest, cand: Candidates, need_collisions: bool = True):
+    """Boolean feasibility (M,), per-constraint margins (name -> (M,) mm, >= 0 satisfied), and clearances."""
+    hands = evaluate_hands(request, cand)
+    margins = {f"hand_{h}": hands[:, h] - request.margin_mm for h in range(hands.shape[1])}
+    clear = {f"hand_{h}": hands[:, h] for h in range(hands.shape[1])}
+    if need_collisions:
+        col = evaluate_collisions(request, cand)
+        for k, v in col.items():
+            need = request.source_clearance_mm if k.startswith("source") else request.detector_clearance_mm
+            margins[k] = v - need
+            clear[k] = v
+    ok = np.ones(len(cand), dtype=bool)
+    for v in margins.values():
+        ok &= v >= 0
+    return ok, margins, clear
+
+
+def _distances(request, step_mm: float = _DIST_STEP_MM):
+    n = max(2, int(np.ceil((request.far_mm - request.near_mm) / step_mm)) + 1)
+    return np.linspace(request.far_mm, request.near_mm, n)  # far first: ALARA order
+
+
+def _count_rejections(margins, feasible) -> dict:
+    out = {}
+    for k, v in margins.items():
+        n = int(np.sum((v < 0) & ~feasible))
+        if n:
+            out[k] = n
+    return out
+
+
+def _worst_violation(margins) -> tuple[str, float]:
+    best = None
+    for k, v in margins.items():
+        m = float(np.max(v))
+        if best is None or m < best[1]:
+            best = (k, m)
+    return best or ("none", 0.0)
+
+
+def _paper(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
+    """Algorithm 1: translation mode along the wanted beam; then rotation mode about the ROI centre in the plane
+    of the (most violating) hand and the beam axis, away from it, 1 deg at a time up to the maximum shift, each
+    rotation followed by a translation search. Returns the chosen candidate, the mode, and rejection counts."""
+    dists = _distances(request)
+    rejected: dict[str, int] = {}
+    trace = []
+
+    def translation(tilt, azimuth):
+        cand = make_candidates(request, dists, tilt, azimuth, request.roll_rad)
+        ok, margins, _ = _hard_constraints(request, cand)
+        trace.append((cand, ok))
+        for k, v in _count_rejections(margins, ok).items():
+            rejected[k] = rejected.get(k, 0) + v
+        idx = np.flatnonzero(ok)
+        return (cand.take(idx[:1]), margins) if len(idx) else (None, margins)
+
+    found, margins = translation(0.0, 0.0)
+    if found is not None:
+        return found, "translation", {"rejected": rejected, "trace": trace}
+    if request.max_shift_rad <= 0 or not request.hands:
+        name, m = _worst_violation(margins)
+        raise PlanningError(f"no source distance in [{request.near_mm:g}, {request.far_mm:g}] mm satisfies "
+                            f"{name} (short by {-m:.1f} mm) and rotation is not allowed")
+    # The plane of the most violating hand and the axis; "away" is the azimuth (of the two in that plane) along
+    # which a small tilt increases that hand's clearance.
+    far = make_candidates(request, request.far_mm, 0.0, 0.0, request.roll_rad)
+    worst = int(np.argmin(evaluate_hands(request, far)[0]))
+    h = request.hands[worst].samples().mean(axis=0) - request.roi_centre_mm
+    from carmnav.planning._candidates import _perp_basis
+
+    b0 = request.beam_direction
+    h_perp = h - (h @ b0) * b0
+    if np.linalg.norm(h_perp) < 1e-9:
+        h_perp = _perp_basis(b0)[0]
+    e1, e2 = _perp_basis(b0)
+    az_towards = np.arctan2(h_perp @ e2, h_perp @ e1)
+    probe = make_candidates(request, request.far_mm, _ANGLE_STEP_RAD, np.array([az_towards, az_towards + np.pi]),
+                            request.roll_rad)
+    c_probe = evaluate_hands(request, probe)[:, worst]
+    azimuth = az_towards if c_probe[0] > c_probe[1] else az_towards + np.pi
+    n_steps = int(np.floor(request.max_shift_rad / _ANGLE_STEP_RAD + 1e-9))
+    for k in range(1, n_steps + 1):
+        found, margins = translation(k * _ANGLE_STEP_RAD, azimuth)
+        if found is not None:
+            return found, "rotation", {"rejected": rejected, "trace": trace}
+    name, m = _worst_violation(margins)
+    raise PlanningError(f"no pose within {np.degrees(request.max_shift_rad):.0f} deg of the wanted beam and "
+                        f"[{request.near_mm:g}, {request.far_mm:g}] mm satisfies {name} (short by {-m:.1f} mm at "
+                        "the best distance)")
+
+
+def _optimal(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
+    """Grid search over distance, tilt (rings and azimuths within the maximum shift) and roll, hands first (cheap),
+    then collisions in cost order; the paper's answer is always among the candidates, so the result is never
+    worse on the cost."""
+    ideal = make_candidates(request, request.far_mm, 0.0, 0.0, request.roll_rad)
+    if _hard_constraints(request, ideal)[0][0]:  # the unconstrained optimum (cost 0) is feasible
+        return ideal, "optimal", {"rejected": {}, "trace": [(ideal, np.ones(1, bool))]}
+    dists = _distances(request, 2 * _DIST_STEP_MM)
+    n_rings = max(1, int(np.ceil(request.max_shift_rad / np.deg2rad(1.25))))
+    tilts = [0.0] + list(np.linspace(request.max_shift_rad / n_rings, request.max_shift_rad, n_rings)) \
+        if request.max_shift_rad > 0 else [0.0]
+    tilt_az = [(0.0, 0.0)]
+    for t in tilts[1:]:
+        n_az = max(8, int(np.ceil(2 * np.pi * np.sin(t) / np.deg2rad(1.25))))
+        tilt_az += [(t, a) for a in np.linspace(0, 2 * np.pi, n_az, endpoint=False)]
+    rows, cols = request.projector.size_px
+    sr, sc = request.projector.pixel_spacing_mm
+    period = np.pi / 2 if abs(rows * sr - cols * sc) < 1e-6 else np.pi
+    rolls = request.roll_rad + (np.linspace(0, period, 4, endpoint=False) if request.optimise_roll and
+                                shape["kind"] == "rectangular" else np.zeros(1))
+    ta = np.array(tilt_az)
+    d_g, ta_g, r_g = np.meshgrid(dists, np.arange(len(ta)), rolls, indexing="ij")
+    cand = make_candidates(request, d_g.ravel(), ta[ta_g.ravel(), 0], ta[ta_g.ravel(), 1], r_g.ravel())
+    hands = evaluate_hands(request, cand, shape)
+    ok_hands = np.all(hands - request.margin_mm >= 0, axis=1) if hands.shape[1] else np.ones(len(cand), bool)
+    rejected = {f"hand_{h}": int(np.sum(hands[:, h] < request.margin_mm)) for h in range(hands.shape[1])}
+    c = costs(request, cand)["total"]
+    order = np.flatnonzero(ok_hands)[np.argsort(c[ok_hands], kind="stable")]
+    chosen = None
+    for start in range(0, len(order), 512):
+        idx = order[start:start + 512]
+        sub = cand.take(idx)
+        ok, margins, _ = _hard_constraints(request, sub)
+        for k, v in _count_rejections(margins, ok).items():
+            if not k.startswith("hand"):
+                rejected[k] = rejected.get(k, 0) + v
+        if ok.any():
+            chosen = sub.take(np.flatnonzero(ok)[:1])
+            break
+    trace_ok = ok_hands.copy()
+    try:
+        paper, _, _ = _paper(request, shape)
+    except PlanningError:
+        paper = None
+    if chosen is None and paper is None:
+        _, margins, _ = _hard_constraints(request, cand.take(np.argsort(-hands.min(axis=1))[:64]
+                                                             if hands.shape[1] else np.arange(min(64, len(cand)))))
+        name, m = _worst_violation(margins)
+        raise PlanningError(f"no pose within {np.degrees(request.max_shift_rad):.0f} deg and "
+                            f"[{request.near_mm:g}, {request.far_mm:g}] mm satisfies {name} (short by {-m:.1f} mm "
+                            "at best)")
+    if chosen is None or (paper is not None and costs(request, paper)["total"][0] < costs(request, chosen)["total"][0]):
+        chosen = paper
+    chosen = _refine(request, chosen, shape)
+    return chosen, "optimal", {"rejected": {k: v for k, v in rejected.items() if v}, "trace": [(cand, trace_ok)]}
+
+
+def _refine(request, best: Candidates, shape) -> Candidates:
+    """Continuous polish of (distance, tilt direction, roll) from the best grid point (SLSQP with the hand
+    constraints); kept only if it stays feasible on every hard constraint and lowers the cost."""
+    from scipy.optimize import minimize
+
+    from carmnav.planning._candidates import _perp_basis
+
+    e1, e2 = _perp_basis(request.beam_direction)
+    t0, a0 = float(best.tilt[0]), float(best.azimuth[0])
+    x0 = np.array([best.distance[0], t0 * np.cos(a0), t0 * np.sin(a0), best.roll[0]])
+
+    def build(x):
+        t = np.hypot(x[1], x[2])
+        a = np.arctan2(x[2], x[1])
+        return make_candidates(request, x[0], t, a, x[3])
+
+    def f(x):
+        return float(costs(request, build(x))["total"][0])
+
+    cons = [{"type": "ineq", "fun": lambda x: request.max_shift_rad ** 2 - x[1] ** 2 - x[2] ** 2}]
+    if request.hands:
+        cons.append({"type": "ineq", "fun": lambda x: evaluate_hands(request, build(x), shape)[0] - request.margin_mm})
+    bounds = [(request.near_mm, request.far_mm), (-request.max_shift_rad, request.max_shift_rad),
+              (-request.max_shift_rad, request.max_shift_rad),
+              (x0[3] - np.pi, x0[3] + np.pi) if request.optimise_roll else (x0[3], x0[3])]
+    try:
+        res = minimize(f, x0, method="SLSQP", bounds=bounds, constraints=cons,
+                       options={"maxiter": 25, "ftol": 1e-6})
+    except (ValueError, np.linalg.LinAlgError):
+        return best
+    cand = build(res.x)
+    ok, _, _ = _hard_constraints(request, cand)
+    if ok[0] and costs(request, cand)["total"][0] < costs(request, best)["total"][0] - 1e-9:
+        return cand
+    return best
+
+
+def plan_view(request: PlanRequest, method: str = "optimal", cone: str = "rectangular") -> Plan:
+    """Plan the source pose for ``request``.
+
+    method : "optimal" (default: constrained optimisation, never worse than "paper") or "paper" (Algorithm 1).
+    cone : "rectangular" (flat-panel detector edges) or "circular" (image intensifier).
+    Raises :class:`PlanningError` naming the failed constraint and by how much when no pose satisfies them.
+    """
+    if method not in METHODS:
+        raise PlanningError(f"unknown planning method {method!r}; use one of {', '.join(METHODS)}")
+    t0 = time.perf_counter()
+    _check_hands_outside_patient(request)
+    shape = cone_shape(request.projector, cone)
+    chosen, mode, info = (_paper if method == "paper" else _optimal)(request, shape)
+    ok, margins, clear = _hard_constraints(request, chosen)
+    if not ok[0]:  # pragma: no cover - both methods only return feasible candidates
+        raise AssertionError("planner returned an infeasible pose")
+    c = {k: float(v[0]) for k, v in costs(request, chosen).items()}
+    rot = chosen.rotation[0]
+    tracker_from_source = make_transform(rot, chosen.source[0])
+    if mode == "optimal":
+        mode = "translation" if chosen.tilt[0] < 1e-6 else "rotation"
+        method_mode = "optimal"
+    else:
+        method_mode = "paper"
+    trace = _trace_arrays(info["trace"])
+    plan = Plan(
+        source_pose=source_pose_from_transform(tracker_from_source),
+        tracker_from_source=tracker_from_source,
+        distance_mm=float(chosen.distance[0]),
+        tilt_rad=float(chosen.tilt[0]),
+        roll_rad=float(chosen.roll[0]),
+        mode=mode,
+        method=method_mode,
+        clearances_mm={k: float(v[0]) for k, v in clear.items() if np.isfinite(v[0])},
+        cost=c,
+        rejected=info["rejected"],
+        projector=request.projector.with_pose(tracker_from_source),
+        trace=trace,
+    )
+    from carmnav.planning._joints import attach_joints
+
+    attach_joints(plan, request)
+    plan.time_s = time.perf_counter() - t0
+    return plan
+
+
+def _trace_arrays(trace) -> dict:
+    if not trace:
+        return {}
+    cands = [c for c, _ in trace]
+    return {
+        "distance": np.concatenate([c.distance for c in cands]),
+        "tilt": np.concatenate([c.tilt for c in cands]),
+        "azimuth": np.concatenate([c.azimuth for c in cands]),
+        "source": np.concatenate([c.source for c in cands]),
+        "feasible": np.concatenate([ok for _, ok in trace]),
+    }
+
+
+def _check_hands_outside_patient(request: PlanRequest) -> None:
+    """A hand inside the patient or at the ROI centre is an error in the request, not a planning failure."""
+    for i, hand in enumerate(request.hands):
+        d_roi = np.linalg.norm(hand.samples() - request.roi_centre_mm, axis=1).min() - hand.radius_mm
+        if d_roi < request.margin_mm:
+            raise PlanningError(f"hand {i} ({hand.name}) is {max(d_roi, 0):.1f} mm from the ROI centre, inside "
+                                f"the {request.margin_mm:g} mm margin: every beam through the ROI hits it; move the "
+                                "hand away")
+        if request.surface_points_mm is not None and request.surface_normals is not None:
+            from scipy.spatial import cKDTree
+
+            tree = cKDTree(request.surface_points_mm)
+            pts = hand.samples()
+            d, j = tree.query(pts)
+            outward = np.einsum("ij,ij->i", pts - request.surface_points_mm[j], request.surface_normals[j])
+            if np.any(outward < -1.0):
+                k = int(np.argmin(outward))
+                raise PlanningError(f"hand {i} ({hand.name}) is {-outward[k]:.1f} mm inside the patient surface; "
+                                    "check the hand position and the tracker_from_ct transform")
