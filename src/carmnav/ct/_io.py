@@ -60,22 +60,69 @@ def _read_array(path) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
+def _one_line(exc: BaseException) -> str:
+    """``Type: message`` of an exception on one line (library messages often span several)."""
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]
+
+
+def _nifti_class(raw: bytes):
+    import nibabel as nib
+
+    for order in ("<", ">"):
+        sizeof_hdr = int(np.frombuffer(raw[:4], dtype=f"{order}i4")[0])
+        if sizeof_hdr == 348:
+            return nib.Nifti1Image
+        if sizeof_hdr == 540:
+            return nib.Nifti2Image
+    return None
+
+
 def _read_nifti(path: Path):
+    """NIfTI-1/2, plain or gzipped. A .gz file is decompressed whole first, so that a truncated or corrupt
+    stream (bad CRC, missing trailer) is reported, and the voxel data the header announces is checked against
+    the bytes present before any array is allocated."""
     import nibabel as nib
 
     try:
-        img = nib.load(str(path))
-        data = np.asanyarray(img.dataobj)
-    except (OSError, EOFError, ValueError, zlib.error, gzip.BadGzipFile, nib.filebasedimages.ImageFileError) as e:
-        raise VolumeFileError(f"{path}: not a readable NIfTI file ({type(e).__name__}: {e})") from None
+        if path.name.lower().endswith(".gz"):
+            raw = gzip.decompress(path.read_bytes())
+            have = len(raw)
+        else:
+            with open(path, "rb") as f:
+                raw = f.read(540)
+            have = path.stat().st_size
+    except (OSError, EOFError, zlib.error) as e:
+        raise VolumeFileError(f"{path}: not a readable NIfTI file, damaged or truncated ({_one_line(e)})") from None
+    cls = _nifti_class(raw) if len(raw) >= 348 else None
+    if cls is None:
+        raise VolumeFileError(f"{path}: not a NIfTI file (no NIfTI-1 or NIfTI-2 header); check the file")
+    try:
+        if len(raw) == have:  # the whole (decompressed) file is in memory
+            img = cls.from_bytes(raw)
+        else:
+            img = nib.load(str(path))
+        header = img.header
+        shape = tuple(int(n) for n in header.get_data_shape())
+        need = int(header.get_data_offset()) + int(np.prod(shape, dtype=object)) * header.get_data_dtype().itemsize
     except Exception as e:  # nibabel raises assorted errors on corrupt headers
-        raise VolumeFileError(f"{path}: not a readable NIfTI file ({type(e).__name__}: {e})") from None
-    data = np.squeeze(data) if data.ndim > 3 else data
-    if data.ndim != 3:
+        raise VolumeFileError(f"{path}: not a readable NIfTI file ({_one_line(e)})") from None
+    if need > have:
         raise VolumeFileError(
-            f"{path}: not a 3D volume (data shape {data.shape}); give a single 3D CT, not a 2D image or a series"
+            f"{path}: NIfTI file is truncated or its header is corrupt: data shape {shape} needs {need} bytes, "
+            f"the file holds {have}"
         )
-    return np.asarray(data), np.asarray(img.affine, dtype=float)
+    if len(shape) > 3 and all(n == 1 for n in shape[3:]):
+        shape = shape[:3]
+    if len(shape) != 3:
+        raise VolumeFileError(
+            f"{path}: not a 3D volume (data shape {shape}); give a single 3D CT, not a 2D image or a series"
+        )
+    try:
+        data = np.asanyarray(img.dataobj).reshape(shape)
+        affine = np.asarray(img.affine, dtype=float)
+    except Exception as e:
+        raise VolumeFileError(f"{path}: not a readable NIfTI file ({_one_line(e)})") from None
+    return np.asarray(data), affine
 
 
 def _sitk_to_array(img, source: str):
