@@ -39,9 +39,17 @@ def read_json(path, kind: str = "file") -> dict:
     if not path.exists():
         raise FormatError(f"{path}: {kind} not found")
     try:
-        data = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        text = path.read_bytes().decode("utf-8-sig")
+    except OSError as e:
+        raise FormatError(f"{path}: {kind} cannot be read ({e.strerror or e})") from None
+    except UnicodeDecodeError as e:
+        raise FormatError(f"{path}: not valid JSON (not UTF-8 text: {e.reason} at byte {e.start})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
         raise FormatError(f"{path}: not valid JSON ({e})") from None
+    except RecursionError:
+        raise FormatError(f"{path}: not valid JSON (nested too deeply)") from None
     if not isinstance(data, dict):
         raise FormatError(f"{path}: a {kind} must be a JSON object")
     version = data.get("version")

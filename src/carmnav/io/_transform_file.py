@@ -15,7 +15,7 @@ def parse_matrix(value, name: str) -> np.ndarray:
     """A rigid 4x4 from a nested list, with a :class:`FormatError` naming ``name`` when it is not one."""
     try:
         return check_rigid(np.asarray(value, dtype=float), name)
-    except (TypeError, ValueError, GeometryError) as e:
+    except (TypeError, ValueError, OverflowError, GeometryError) as e:
         raise FormatError(f"{name}: {e}") from None
 
 

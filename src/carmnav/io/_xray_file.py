@@ -60,7 +60,9 @@ def read_image(path) -> np.ndarray:
     except Exception as e:
         raise FormatError(f"{path}: image could not be read ({type(e).__name__}: {e})") from None
     arr = np.asarray(arr)
-    if arr.ndim == 3 and arr.shape[2] in (3, 4):
+    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool) or np.iscomplexobj(arr):
+        raise FormatError(f"{path}: pixel type {arr.dtype} is not numeric; an X-ray image holds real numbers")
+    if arr.ndim == 3 and arr.shape[2] in (3, 4) and sfx != ".npy":  # colour pictures (PNG, TIFF, DICOM RGB) to grey
         arr = arr[..., :3].mean(axis=2)
     if arr.ndim != 2:
         raise FormatError(f"{path}: an X-ray image must be 2D, got shape {arr.shape}")
@@ -97,6 +99,8 @@ def read_xray(path) -> XRay:
     missing = [k for k in ("image", "tracker_from_source", "sdd_mm", "size_px", "pixel_spacing_mm") if k not in data]
     if missing:
         raise FormatError(f"{path}: X-ray file lacks {', '.join(missing)} (see docs/conventions.md)")
+    if not isinstance(data["image"], str) or not data["image"]:
+        raise FormatError(f"{path}: \"image\" must be a file name (relative to the JSON file), got {data['image']!r}")
     image = read_image(path.parent / data["image"])
     try:
         projector = Projector(
@@ -106,7 +110,7 @@ def read_xray(path) -> XRay:
             principal_point_px=tuple(data["principal_point_px"]) if data.get("principal_point_px") else None,
             tracker_from_source=parse_matrix(data["tracker_from_source"], f"{path} tracker_from_source"),
         )
-    except (GeometryError, TypeError, ValueError) as e:
+    except (GeometryError, TypeError, ValueError, OverflowError) as e:
         raise FormatError(f"{path}: invalid geometry: {e}") from None
     if image.shape != projector.size_px:
         raise FormatError(f"{path}: image is {image.shape[0]}x{image.shape[1]} pixels but the geometry says "
