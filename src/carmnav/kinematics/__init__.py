@@ -6,6 +6,27 @@ buffers live in ``device.workspace()``. Lengths in mm, angles in rad; transforms
 The chain, its frames and the IK derivations: docs/kinematics.md.
 """
 
+from carmnav.io._joints import (
+    IKTarget,
+    ik_result_to_dict,
+    joints_from_dict,
+    joints_to_dict,
+    read_ik_target,
+    read_joints,
+    write_joints,
+)
+from carmnav.kinematics._calibration import (
+    DEFAULT_PARAMETERS,
+    PARAMETER_INDEX,
+    CalibrationResult,
+    Ellipse,
+    OrbitalFit,
+    fit_circle,
+    fit_ellipse,
+    fit_orbital_sweep,
+    fit_plane,
+    identify_parameters,
+)
 from carmnav.kinematics._chain import FRAME_NAMES, ets, ets_frames, fk_numpy, jacobian_numpy
 from carmnav.kinematics._ik import REACH_TOL_MM, REACH_TOL_RAD, IKResult, Move, Solution, ik_beam, ik_pose
 from carmnav.kinematics._profile import (
@@ -20,28 +41,50 @@ from carmnav.kinematics._profile import (
     load_device,
     random_configuration,
 )
+from carmnav.kinematics._workspace import WorkspaceReport, home_isocentre, sample_beam_targets, workspace_ratio
 
 __all__ = [
+    "DEFAULT_PARAMETERS",
     "FRAME_NAMES",
     "IS_ANGLE",
     "JOINT_KEYS",
     "JOINT_NAMES",
+    "PARAMETER_INDEX",
     "REACH_TOL_MM",
     "REACH_TOL_RAD",
+    "CalibrationResult",
     "Device",
     "DeviceError",
+    "Ellipse",
     "IKResult",
+    "IKTarget",
     "Move",
+    "OrbitalFit",
     "Solution",
     "Workspace",
+    "WorkspaceReport",
     "device_from_dict",
     "ets",
     "ets_frames",
+    "fit_circle",
+    "fit_ellipse",
+    "fit_orbital_sweep",
+    "fit_plane",
     "fk_numpy",
+    "home_isocentre",
+    "identify_parameters",
     "ik_beam",
     "ik_pose",
+    "ik_result_to_dict",
     "jacobian_numpy",
+    "joints_from_dict",
+    "joints_to_dict",
     "list_devices",
     "load_device",
     "random_configuration",
+    "read_ik_target",
+    "read_joints",
+    "sample_beam_targets",
+    "workspace_ratio",
+    "write_joints",
 ]

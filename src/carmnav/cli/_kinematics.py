@@ -1,0 +1,88 @@
+"""``carmnav fk`` and ``carmnav ik``: forward and inverse kinematics of a device profile, JSON in and out
+(docs/cli_kinematics.md)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from carmnav.errors import FormatError, InputError
+
+
+def _parse_q(text: str, device):
+    """A joint configuration file, or 8 comma-separated numbers (mm and deg, in joint order)."""
+    from carmnav.kinematics import IS_ANGLE, read_joints
+
+    p = Path(text)
+    if p.suffix == ".json" or p.exists():
+        q, name = read_joints(p, default=device.home)
+        if name is not None and name != device.name:
+            raise FormatError(f"{p}: joint configuration is for device {name!r}, not {device.name!r}")
+        return q
+    try:
+        vals = [float(v) for v in text.replace(" ", ",").split(",") if v]
+    except ValueError:
+        raise InputError(f"--q must be a joint-configuration JSON file or 8 numbers (mm, deg), got {text!r}") from None
+    if len(vals) != 8:
+        raise InputError(f"--q needs 8 numbers (base_x_mm, base_y_mm, base_yaw_deg, lift_mm, swivel_deg, "
+                         f"horizontal_mm, angular_deg, orbital_deg), got {len(vals)}")
+    q = np.array(vals)
+    q[IS_ANGLE] = np.radians(q[IS_ANGLE])
+    return q
+
+
+def _emit(data: dict, out: Path | None) -> None:
+    from carmnav.io import to_jsonable, write_json
+
+    if out is not None:
+        write_json(out, data)
+    else:
+        typer.echo(json.dumps(to_jsonable({"version": 1, **data}), indent=2))
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def fk(
+        device: str = typer.Option("arcadis-varic", help="Device profile name or .toml path."),
+        q: str = typer.Option(..., help="Joint configuration JSON file, or 8 numbers 'x,y,yaw,lift,swivel,"
+                                        "horizontal,angular,orbital' in mm and deg."),
+        out: Path = typer.Option(None, help="Write the JSON here (default: stdout)."),
+    ) -> None:
+        """Forward kinematics: base_from_source and every link frame, as JSON."""
+        from carmnav.kinematics import joints_to_dict, load_device
+
+        dev = load_device(device)
+        qv = _parse_q(q, dev)
+        if not np.all(np.isfinite(qv)):
+            raise InputError("joint configuration contains NaN or infinite values")
+        inside = bool(dev.within_limits(qv))
+        _emit({"device": dev.name, "joints": joints_to_dict(qv), "within_limits": inside,
+               "base_from_source": dev.fk(qv), "frames": dev.frames(qv)}, out)
+
+    @app.command()
+    def ik(
+        target: Path = typer.Option(..., help="IK target JSON (beam: source_position_mm + beam_direction "
+                                               "[+ roll_deg], or base_from_source)."),
+        device: str = typer.Option("arcadis-varic", help="Device profile name or .toml path."),
+        base: str = typer.Option("fixed", help="fixed (5 joints, closed form) or mobile (8 joints)."),
+        current: str = typer.Option(None, help="Current joint configuration (JSON file or 8 numbers); default home."),
+        method: str = typer.Option("default", help="default, or clik (the paper's CLIK; mobile base)."),
+        out: Path = typer.Option(None, help="Write the JSON here (default: stdout)."),
+    ) -> None:
+        """Inverse kinematics: joints for a beam or pose target, all branches, residuals and moves (base first)."""
+        from carmnav.kinematics import ik_beam, ik_pose, ik_result_to_dict, load_device, read_ik_target
+
+        dev = load_device(device)
+        tgt = read_ik_target(target)
+        cur = None if current is None else _parse_q(current, dev)
+        if tgt.six_dof:
+            res = ik_pose(dev, tgt.base_from_source, base=base, current=cur, method=method)
+        else:
+            res = ik_beam(dev, tgt.source_position_mm, tgt.beam_direction, base=base, current=cur, method=method)
+        _emit(ik_result_to_dict(res, dev.name), out)
+        if not res.reachable:
+            typer.echo(f"carmnav: warning: target not reachable inside the limits; closest configuration is "
+                       f"{res.residual_mm:.3f} mm / {np.degrees(res.residual_rad):.3f} deg away", err=True)
