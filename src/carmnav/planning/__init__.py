@@ -4,8 +4,12 @@ the beam (the paper's Algorithm 1 as ``method="paper"``, and a constrained optim
 Everything is in the tracker frame, mm and rad.
 """
 
+from carmnav.planning._figure import plan_figure
+from carmnav.planning._files import plan_to_dict, write_plan
 from carmnav.planning._plan import METHODS, Plan, plan_view
 from carmnav.planning._request import Hand, PlanningError, PlanRequest, Table
+from carmnav.planning._roi_request import request_for_roi, surface_from_mesh
+from carmnav.planning._uncertainty import plan_uncertainty
 from carmnav.planning._views import VIEW_KINDS, anatomical_axes, view_direction
 
 __all__ = [
@@ -17,6 +21,12 @@ __all__ = [
     "PlanningError",
     "Table",
     "anatomical_axes",
+    "plan_figure",
+    "plan_to_dict",
+    "plan_uncertainty",
     "plan_view",
+    "request_for_roi",
+    "surface_from_mesh",
     "view_direction",
+    "write_plan",
 ]

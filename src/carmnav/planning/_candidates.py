@@ -86,8 +86,8 @@ def evaluate_hands(request, cand: Candidates, shape=None) -> np.ndarray:
     return hand_clearance(request.hands, cand.source, cand.rotation, shape)
 
 
-def evaluate_collisions(request, cand: Candidates) -> dict[str, np.ndarray]:
-    return collision_clearances(request, cand.source, cand.rotation)
+def evaluate_collisions(request, cand: Candidates, exact: bool = False) -> dict[str, np.ndarray]:
+    return collision_clearances(request, cand.source, cand.rotation, exact=exact)
 
 
 def costs(request, cand: Candidates) -> dict[str, np.ndarray]:

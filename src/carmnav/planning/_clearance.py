@@ -83,9 +83,24 @@ def hand_clearance(hands, src_pos, rot, shape) -> np.ndarray:
     return out
 
 
-def collision_clearances(request, src_pos, rot) -> dict[str, np.ndarray]:
-    """Clearances (M,) of the tube housing (sphere about the focal spot) and the detector housing (a box behind the
-    detector plane) to the patient surface points and the table; missing obstacles give +inf."""
+def _surface_tree(request):
+    tree = request.__dict__.get("_surface_tree")
+    if tree is None:
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(request.surface_points_mm)
+        object.__setattr__(request, "_surface_tree", tree)
+    return tree
+
+
+def collision_clearances(request, src_pos, rot, exact: bool = False) -> dict[str, np.ndarray]:
+    """Clearances (M,) of the tube housing (a sphere of ``tube_radius_mm`` about the focal spot) and the detector
+    housing (a box behind the detector plane, ``detector_depth_mm`` deep) to the patient surface points and the
+    table; missing obstacles give +inf.
+
+    Unless ``exact``, the detector-to-surface value is exact below the required clearance plus 50 mm and a lower
+    bound above it (only surface points near the housing are examined), which is all feasibility needs.
+    """
     m = len(src_pos)
     out = {}
     proj = request.projector
@@ -93,14 +108,22 @@ def collision_clearances(request, src_pos, rot) -> dict[str, np.ndarray]:
     lo = np.array([x0, y0, proj.sdd_mm])
     hi = np.array([x1, y1, proj.sdd_mm + request.detector_depth_mm])
     if request.surface_points_mm is not None and len(request.surface_points_mm):
-        pts = request.surface_points_mm
-        if len(pts) > 4000:
-            pts = pts[np.linspace(0, len(pts) - 1, 4000).astype(int)]
-        d_src = np.linalg.norm(pts[None] - src_pos[:, None], axis=-1).min(axis=1) - request.tube_radius_mm
-        p_src = _to_source(pts, src_pos, rot)
-        gap = np.maximum(np.maximum(lo - p_src, p_src - hi), 0.0)
-        d_det = np.linalg.norm(gap, axis=-1).min(axis=1)
-        out["source_to_surface"] = d_src
+        tree = _surface_tree(request)
+        d_src, _ = tree.query(src_pos)
+        out["source_to_surface"] = d_src - request.tube_radius_mm
+        centre_src = (lo + hi) / 2
+        half_diag = float(np.linalg.norm(hi - lo) / 2)
+        reach = np.inf if exact else half_diag + request.detector_clearance_mm + 50.0
+        centres = np.einsum("mij,j->mi", rot, centre_src) + src_pos
+        d_det = np.full(m, reach - half_diag)
+        near = tree.query_ball_point(centres, r=reach if np.isfinite(reach) else 1e12)
+        pts_all = request.surface_points_mm
+        for k, idx in enumerate(near):
+            if not idx:
+                continue
+            p_src = (pts_all[idx] - src_pos[k]) @ rot[k]
+            gap = np.maximum(np.maximum(lo - p_src, p_src - hi), 0.0)
+            d_det[k] = min(d_det[k], float(np.sqrt((gap * gap).sum(axis=1)).min()))
         out["detector_to_surface"] = d_det
     else:
         out["source_to_surface"] = np.full(m, np.inf)

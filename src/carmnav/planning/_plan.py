@@ -17,6 +17,7 @@ __all__ = ["Plan", "plan_view", "METHODS"]
 METHODS = ("optimal", "paper")
 _DIST_STEP_MM = 5.0
 _ANGLE_STEP_RAD = np.deg2rad(1.0)
+_REFINE_SAFETY_MM = 0.05  # SLSQP ends on the constraint boundary; stay this far inside it
 
 
 @dataclass
@@ -53,13 +54,13 @@ class Plan:
     trace: dict = field(default_factory=dict)
 
 
-def _hard_constraints(request: PlanRequest, cand: Candidates, need_collisions: bool = True):
+def _hard_constraints(request: PlanRequest, cand: Candidates, need_collisions: bool = True, exact: bool = False):
     """Boolean feasibility (M,), per-constraint margins (name -> (M,) mm, >= 0 satisfied), and clearances."""
     hands = evaluate_hands(request, cand)
     margins = {f"hand_{h}": hands[:, h] - request.margin_mm for h in range(hands.shape[1])}
     clear = {f"hand_{h}": hands[:, h] for h in range(hands.shape[1])}
     if need_collisions:
-        col = evaluate_collisions(request, cand)
+        col = evaluate_collisions(request, cand, exact=exact)
         for k, v in col.items():
             need = request.source_clearance_mm if k.startswith("source") else request.detector_clearance_mm
             margins[k] = v - need
@@ -152,13 +153,13 @@ def _optimal(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
     ideal = make_candidates(request, request.far_mm, 0.0, 0.0, request.roll_rad)
     if _hard_constraints(request, ideal)[0][0]:  # the unconstrained optimum (cost 0) is feasible
         return ideal, "optimal", {"rejected": {}, "trace": [(ideal, np.ones(1, bool))]}
-    dists = _distances(request, 2 * _DIST_STEP_MM)
-    n_rings = max(1, int(np.ceil(request.max_shift_rad / np.deg2rad(1.25))))
+    dists = _distances(request, 4 * _DIST_STEP_MM)
+    n_rings = max(1, int(np.ceil(request.max_shift_rad / np.deg2rad(1.5))))
     tilts = [0.0] + list(np.linspace(request.max_shift_rad / n_rings, request.max_shift_rad, n_rings)) \
         if request.max_shift_rad > 0 else [0.0]
     tilt_az = [(0.0, 0.0)]
     for t in tilts[1:]:
-        n_az = max(8, int(np.ceil(2 * np.pi * np.sin(t) / np.deg2rad(1.25))))
+        n_az = max(8, int(np.ceil(2 * np.pi * np.sin(t) / np.deg2rad(2.5))))
         tilt_az += [(t, a) for a in np.linspace(0, 2 * np.pi, n_az, endpoint=False)]
     rows, cols = request.projector.size_px
     sr, sc = request.projector.pixel_spacing_mm
@@ -203,33 +204,44 @@ def _optimal(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
 
 
 def _refine(request, best: Candidates, shape) -> Candidates:
-    """Continuous polish of (distance, tilt direction, roll) from the best grid point (SLSQP with the hand
-    constraints); kept only if it stays feasible on every hard constraint and lowers the cost."""
+    """Continuous polish of (distance, tilt vector, roll) from the best grid point: SLSQP with the hand
+    constraints, gradients by forward differences evaluated as one batch of 5 poses. The result is kept only if
+    it stays feasible on every hard constraint and lowers the cost."""
     from scipy.optimize import minimize
 
-    from carmnav.planning._candidates import _perp_basis
-
-    e1, e2 = _perp_basis(request.beam_direction)
     t0, a0 = float(best.tilt[0]), float(best.azimuth[0])
     x0 = np.array([best.distance[0], t0 * np.cos(a0), t0 * np.sin(a0), best.roll[0]])
+    steps = np.array([1e-3, 1e-6, 1e-6, 1e-6])
+    cache: dict = {}
 
-    def build(x):
-        t = np.hypot(x[1], x[2])
-        a = np.arctan2(x[2], x[1])
-        return make_candidates(request, x[0], t, a, x[3])
+    def build(xs):
+        xs = np.atleast_2d(xs)
+        tilt = np.minimum(np.hypot(xs[:, 1], xs[:, 2]), request.max_shift_rad)
+        return make_candidates(request, np.clip(xs[:, 0], request.near_mm, request.far_mm), tilt,
+                               np.arctan2(xs[:, 2], xs[:, 1]), xs[:, 3])
 
-    def f(x):
-        return float(costs(request, build(x))["total"][0])
+    def evaluate(x):
+        key = x.tobytes()
+        if key not in cache:
+            xs = np.vstack([x, x + np.diag(steps)])
+            cand = build(xs)
+            c = costs(request, cand)["total"]
+            h = evaluate_hands(request, cand, shape) - (request.margin_mm + _REFINE_SAFETY_MM) if request.hands \
+                else np.zeros((5, 0))
+            cache.clear()
+            cache[key] = (c[0], (c[1:] - c[0]) / steps, h[0], ((h[1:] - h[0]) / steps[:, None]).T)
+        return cache[key]
 
-    cons = [{"type": "ineq", "fun": lambda x: request.max_shift_rad ** 2 - x[1] ** 2 - x[2] ** 2}]
+    cons = [{"type": "ineq", "fun": lambda x: request.max_shift_rad ** 2 - x[1] ** 2 - x[2] ** 2,
+             "jac": lambda x: np.array([0.0, -2 * x[1], -2 * x[2], 0.0])}]
     if request.hands:
-        cons.append({"type": "ineq", "fun": lambda x: evaluate_hands(request, build(x), shape)[0] - request.margin_mm})
+        cons.append({"type": "ineq", "fun": lambda x: evaluate(x)[2], "jac": lambda x: evaluate(x)[3]})
     bounds = [(request.near_mm, request.far_mm), (-request.max_shift_rad, request.max_shift_rad),
               (-request.max_shift_rad, request.max_shift_rad),
               (x0[3] - np.pi, x0[3] + np.pi) if request.optimise_roll else (x0[3], x0[3])]
     try:
-        res = minimize(f, x0, method="SLSQP", bounds=bounds, constraints=cons,
-                       options={"maxiter": 25, "ftol": 1e-6})
+        res = minimize(lambda x: evaluate(x)[:2], x0, jac=True, method="SLSQP", bounds=bounds, constraints=cons,
+                       options={"maxiter": 30, "ftol": 1e-7})
     except (ValueError, np.linalg.LinAlgError):
         return best
     cand = build(res.x)
@@ -252,7 +264,7 @@ def plan_view(request: PlanRequest, method: str = "optimal", cone: str = "rectan
     _check_hands_outside_patient(request)
     shape = cone_shape(request.projector, cone)
     chosen, mode, info = (_paper if method == "paper" else _optimal)(request, shape)
-    ok, margins, clear = _hard_constraints(request, chosen)
+    ok, margins, clear = _hard_constraints(request, chosen, exact=True)
     if not ok[0]:  # pragma: no cover - both methods only return feasible candidates
         raise AssertionError("planner returned an infeasible pose")
     c = {k: float(v[0]) for k, v in costs(request, chosen).items()}

@@ -1,0 +1,44 @@
+"""The demo's operating room: where the phantom lies, the table, the surgeon's hands and the imager, in the
+tracker frame (mm, +z up, origin on the floor under the table centre).
+
+The patient lies prone (back up) along tracker +x (head towards +x) on a table whose top is at z = 900 mm. So
+CT posterior (-y) points up (+z), CT superior (+z) along +x, and, by right-handedness, the patient's right (CT +x)
+towards tracker -y. The tube is under the table: an AP view's beam goes up, anterior to posterior.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from carmnav.geometry import Projector, make_transform
+
+__all__ = ["Room", "default_room", "TABLE_TOP_Z_MM"]
+
+TABLE_TOP_Z_MM = 900.0
+
+
+@dataclass(frozen=True)
+class Room:
+    """tracker_from_ct : the true pose of the phantom; table_min_mm / table_max_mm : the table box;
+    imager : the detector model (its pose is set per shot)."""
+
+    tracker_from_ct: np.ndarray
+    table_min_mm: np.ndarray
+    table_max_mm: np.ndarray
+    imager: Projector
+
+
+def default_room(phantom, sdd_mm: float = 1000.0, detector_px: int = 256, pixel_mm: float = 1.2) -> Room:
+    """The room for ``phantom`` (a :class:`carmnav.phantom.Phantom`): its anterior surface rests on the table."""
+    # columns: where CT +x (right), +y (anterior), +z (superior) point in the tracker
+    rot = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    anterior_surface_y = phantom.config.body_size_mm[1] / 2
+    tracker_from_ct = make_transform(rot, [0.0, 0.0, TABLE_TOP_Z_MM + anterior_surface_y])
+    return Room(
+        tracker_from_ct=tracker_from_ct,
+        table_min_mm=np.array([-1000.0, -250.0, TABLE_TOP_Z_MM - 30.0]),
+        table_max_mm=np.array([1000.0, 250.0, TABLE_TOP_Z_MM]),
+        imager=Projector(sdd_mm, (detector_px, detector_px), (pixel_mm, pixel_mm)),
+    )
