@@ -1,0 +1,410 @@
+"""DRR ray-casting kernels (numba) beside plain NumPy references of the same functions.
+
+Every kernel works in *voxel* coordinates of the array it is given (voxel centres at integers, the volume's box
+is ``[-0.5, n - 0.5]`` along each axis). The rays of one pose are described by five numbers per axis:
+
+- ``src[b]`` (3,): the focal spot of pose ``b`` in voxel coordinates;
+- ``a0[b], a1[b], a2[b]`` (3,): the ray to pixel (u, v) runs from ``src`` to ``src + d`` with
+  ``d = u * a0 + v * a1 + a2`` (voxel units), i.e. ray parameter t = 0 at the source and t = 1 at the pixel;
+- ``geom = [cu, cv, col_spacing_mm, row_spacing_mm, sdd_mm]``: the mm length of that source-to-pixel segment is
+  ``sqrt(((u - cu) * sc)^2 + ((v - cv) * sr)^2 + sdd^2)``, so a ray-parameter interval dt is ``dt * L_mm`` mm.
+
+Each ray is clipped to the box (and to 0 <= t <= 1: rays start at the source, which may lie inside the volume).
+
+Two methods:
+
+- ``joseph``: Joseph's slice stepping. Along the ray's dominant voxel axis m, one sample per slice (step one
+  voxel), bilinear interpolation in the two other axes (coordinates clamped to the outer voxel centres, i.e. the
+  volume is extended by its border values up to its box), each sample weighted by the mm length of the ray inside
+  that slice's slab ``[j - 0.5, j + 0.5]``. Rays are processed in 8x8 pixel tiles spread across threads.
+- ``siddon``: the exact radiological path: the sum over voxels of mu(voxel) times the length of the ray inside
+  that voxel (incremental Siddon / Jacobs). It is the test oracle.
+
+Output: line integral of mu (dimensionless) per pixel, float32, shape (B, rows, cols).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = [
+    "TILE",
+    "joseph_kernel",
+    "siddon_kernel",
+    "joseph_reference",
+    "siddon_reference",
+    "ray_directions",
+]
+
+TILE = 8
+_EPS_DIR = 1e-12
+
+
+# --- shared per-ray helpers -----------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _ray_length_mm(u, v, geom):
+    """mm length of the source-to-pixel segment of pixel (u, v)."""
+    x = (u - geom[0]) * geom[2]
+    y = (v - geom[1]) * geom[3]
+    return math.sqrt(x * x + y * y + geom[4] * geom[4])
+
+
+PAD = 2  # voxels of edge values around the kernels' copy of mu
+
+
+@njit(cache=True, inline="always")
+def _slab(s, d, n, t0, t1):
+    """Intersect [t0, t1] with the ray's parameter range inside the box [PAD - 0.5, n + PAD - 0.5] on one axis."""
+    lo = PAD - 0.5
+    hi = n + PAD - 0.5
+    if abs(d) < _EPS_DIR:
+        if s < lo or s > hi:
+            return 1.0, 0.0
+        return t0, t1
+    ta = (lo - s) / d
+    tb = (hi - s) / d
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t0, ta), min(t1, tb)
+
+
+@njit(cache=True, inline="always")
+def _clip(sx, sy, sz, dx, dy, dz, n0, n1, n2):
+    """Ray parameter range [t0, t1] inside the volume's box and between source (t=0) and pixel (t=1)."""
+    t0, t1 = _slab(sx, dx, n0, 0.0, 1.0)
+    t0, t1 = _slab(sy, dy, n1, t0, t1)
+    t0, t1 = _slab(sz, dz, n2, t0, t1)
+    return t0, t1
+
+
+@njit(cache=True, inline="always")
+def _bilinear(flat, base, xa, xb, na, nb, sta, stb):
+    """Bilinear sample of slice ``base`` at (xa, xb), coordinates clamped to the outer voxel centres."""
+    ca = min(max(xa, float(PAD)), float(na + PAD - 1))
+    cb = min(max(xb, float(PAD)), float(nb + PAD - 1))
+    ia = int(ca)
+    ib = int(cb)
+    fa = ca - ia
+    fb = cb - ib
+    r = base + ia * sta + ib * stb
+    v00 = flat[r]
+    v01 = flat[r + stb]
+    v10 = flat[r + sta]
+    v11 = flat[r + sta + stb]
+    return (1.0 - fa) * ((1.0 - fb) * v00 + fb * v01) + fa * ((1.0 - fb) * v10 + fb * v11)
+
+
+@njit(cache=True, inline="always")
+def _run_length(x, i, step):
+    """Number of steps (>= 1) before ``x + k * step`` leaves the cell [i, i + 1)."""
+    if step > 1e-15:
+        k = math.ceil((i + 1 - x) / step)
+    elif step < -1e-15:
+        k = math.floor((x - i) / -step) + 1
+    else:
+        return 1 << 40
+    return max(int(k), 1)
+
+
+@njit(cache=True)
+def _joseph_ray(flat, first, last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
+    """Line integral of one ray by Joseph's method (see module docstring); padded coordinates.
+
+    The slices are visited in runs over which the four bilinear neighbours keep their (a, b) indices, so the
+    inner loop reads four contiguous streams when the dominant axis is the contiguous one.
+    """
+    t0, t1 = _clip(sx, sy, sz, dx, dy, dz, n0, n1, n2)
+    if t1 <= t0:
+        return 0.0
+    st1 = n2 + 2 * PAD
+    st0 = (n1 + 2 * PAD) * st1
+    # Dominant axis m and the two others (a, b): positions, directions, sizes, strides.
+    ax, ay, az = abs(dx), abs(dy), abs(dz)
+    if ax >= ay and ax >= az:
+        sm, dm, nm, stm = sx, dx, n0, st0
+        sa, da, na, sta = sy, dy, n1, st1
+        sb, db, nb, stb = sz, dz, n2, 1
+    elif ay >= az:
+        sm, dm, nm, stm = sy, dy, n1, st1
+        sa, da, na, sta = sx, dx, n0, st0
+        sb, db, nb, stb = sz, dz, n2, 1
+    else:
+        sm, dm, nm, stm = sz, dz, n2, 1
+        sa, da, na, sta = sx, dx, n0, st0
+        sb, db, nb, stb = sy, dy, n1, st1
+    skip = stm == 1  # the occupied spans hold along the contiguous axis
+    pa = sm + t0 * dm
+    pb = sm + t1 * dm
+    lo = min(pa, pb)
+    hi = max(pa, pb)
+    j0 = max(int(math.floor(lo + 0.5)), PAD)
+    j1 = min(int(math.floor(hi + 0.5)), nm + PAD - 1)
+    if j1 < j0:
+        return 0.0
+    step_a = da / dm
+    step_b = db / dm
+    xa0 = sa + (j0 - sm) * step_a
+    xb0 = sb + (j0 - sm) * step_b
+    lo_a, hi_a = float(PAD), float(na + PAD - 1)
+    lo_b, hi_b = float(PAD), float(nb + PAD - 1)
+    acc = 0.0
+    j = j0
+    while j <= j1:
+        xa = xa0 + (j - j0) * step_a
+        xb = xb0 + (j - j0) * step_b
+        if xa < lo_a or xa >= hi_a or xb < lo_b or xb >= hi_b:
+            # Outside the outer voxel centres (at most half a voxel, at the box faces): clamped sample.
+            acc += _bilinear(flat, j * stm, xa, xb, na, nb, sta, stb)
+            j += 1
+            continue
+        ia = int(xa)
+        ib = int(xb)
+        k = min(_run_length(xa, ia, step_a), _run_length(xb, ib, step_b), j1 - j + 1)
+        q0 = 0
+        q1 = k
+        if skip:  # only slices first..last of this cell hold nonzero mu
+            q0 = min(max(first[ia, ib] - j, 0), k)
+            q1 = max(min(last[ia, ib] - j + 1, k), q0)
+        r = (j + q0) * stm + ia * sta + ib * stb
+        fa = xa - ia + q0 * step_a
+        fb = xb - ib + q0 * step_b
+        for _ in range(q0, q1):
+            v00 = flat[r]
+            v01 = flat[r + stb]
+            v10 = flat[r + sta]
+            v11 = flat[r + sta + stb]
+            acc += (1.0 - fa) * ((1.0 - fb) * v00 + fb * v01) + fa * ((1.0 - fb) * v10 + fb * v11)
+            fa += step_a
+            fb += step_b
+            r += stm
+        j += k
+    # Partial slabs at the ray's two ends: weight = length of [j - 0.5, j + 0.5] inside [lo, hi].
+    w0 = min(j0 + 0.5, hi) - max(j0 - 0.5, lo)
+    acc -= (1.0 - w0) * _bilinear(flat, j0 * stm, xa0, xb0, na, nb, sta, stb)
+    if j1 > j0:
+        w1 = min(j1 + 0.5, hi) - max(j1 - 0.5, lo)
+        xa1 = xa0 + (j1 - j0) * step_a
+        xb1 = xb0 + (j1 - j0) * step_b
+        acc -= (1.0 - w1) * _bilinear(flat, j1 * stm, xa1, xb1, na, nb, sta, stb)
+    return acc * length_mm / abs(dm)
+
+
+@njit(cache=True)
+def _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
+    """Exact radiological path of one ray: sum of mu(voxel) x (mm length of the ray inside the voxel).
+
+    Padded coordinates: the volume's own voxels are PAD .. n + PAD - 1 along each axis.
+    """
+    t0, t1 = _clip(sx, sy, sz, dx, dy, dz, n0, n1, n2)
+    if t1 <= t0:
+        return 0.0
+    big = 1e300
+    # Per axis: parameter of the next voxel-boundary crossing after t0 and the parameter step between crossings.
+    tn0, dt0, sg0 = big, big, 0
+    tn1, dt1, sg1 = big, big, 0
+    tn2, dt2, sg2 = big, big, 0
+    if abs(dx) >= _EPS_DIR:
+        sg0 = 1 if dx > 0 else -1
+        dt0 = 1.0 / abs(dx)
+        p = sx + t0 * dx
+        nb = math.floor(p + 0.5) + 0.5 if dx > 0 else math.ceil(p - 0.5) - 0.5
+        tn0 = (nb - sx) / dx
+        if tn0 <= t0:
+            tn0 += dt0
+    if abs(dy) >= _EPS_DIR:
+        sg1 = 1 if dy > 0 else -1
+        dt1 = 1.0 / abs(dy)
+        p = sy + t0 * dy
+        nb = math.floor(p + 0.5) + 0.5 if dy > 0 else math.ceil(p - 0.5) - 0.5
+        tn1 = (nb - sy) / dy
+        if tn1 <= t0:
+            tn1 += dt1
+    if abs(dz) >= _EPS_DIR:
+        sg2 = 1 if dz > 0 else -1
+        dt2 = 1.0 / abs(dz)
+        p = sz + t0 * dz
+        nb = math.floor(p + 0.5) + 0.5 if dz > 0 else math.ceil(p - 0.5) - 0.5
+        tn2 = (nb - sz) / dz
+        if tn2 <= t0:
+            tn2 += dt2
+    # The first voxel: the one that contains the midpoint of the first segment.
+    tfirst = min(tn0, tn1, tn2, t1)
+    tm = 0.5 * (t0 + tfirst)
+    i = min(max(int(math.floor(sx + tm * dx + 0.5)), PAD), n0 + PAD - 1)
+    j = min(max(int(math.floor(sy + tm * dy + 0.5)), PAD), n1 + PAD - 1)
+    k = min(max(int(math.floor(sz + tm * dz + 0.5)), PAD), n2 + PAD - 1)
+    tc = t0
+    acc = 0.0
+    while tc < t1:
+        if tn0 <= tn1 and tn0 <= tn2:
+            tn = min(tn0, t1)
+            acc += vol[i, j, k] * (tn - tc)
+            tc = tn
+            tn0 += dt0
+            i += sg0
+            if i < PAD or i >= n0 + PAD:
+                break
+        elif tn1 <= tn2:
+            tn = min(tn1, t1)
+            acc += vol[i, j, k] * (tn - tc)
+            tc = tn
+            tn1 += dt1
+            j += sg1
+            if j < PAD or j >= n1 + PAD:
+                break
+        else:
+            tn = min(tn2, t1)
+            acc += vol[i, j, k] * (tn - tc)
+            tc = tn
+            tn2 += dt2
+            k += sg2
+            if k < PAD or k >= n2 + PAD:
+                break
+    return acc * length_mm
+
+
+# --- kernels ----------------------------------------------------------------------------------------------------
+@njit(parallel=True, fastmath=False, cache=True)
+def joseph_kernel(vol, first, last, src, a0, a1, a2, geom, rows_inner, out):
+    """Joseph DRRs of a batch of poses.
+
+    vol : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD) float32 C-contiguous mu, 1/mm, padded by PAD voxels of edge values
+        on every side (the volume's own voxel (i, j, k) is vol[i + PAD, j + PAD, k + PAD]).
+    first, last : (n0 + 2 PAD, n1 + 2 PAD) int64 occupied spans along axis 2 per bilinear cell (see
+        ``_prepare.Layout``); Joseph rays whose dominant axis is 2 skip the slices outside them. Siddon ignores them.
+    src, a0, a1, a2 : (B, 3) float64, in the volume's own (unpadded) voxel coordinates.
+    geom : (5,) float64 [cu, cv, col_spacing_mm, row_spacing_mm, sdd_mm]. rows_inner : bool, walk each tile
+    down its columns (else along its rows); the result is the same. out : (B, rows, cols) float32, filled.
+    """
+    n0, n1, n2 = vol.shape[0] - 2 * PAD, vol.shape[1] - 2 * PAD, vol.shape[2] - 2 * PAD
+    flat = vol.ravel()
+    nbatch, rows, cols = out.shape
+    tr = (rows + TILE - 1) // TILE
+    tc = (cols + TILE - 1) // TILE
+    ntile = tr * tc
+    for job in prange(nbatch * ntile):
+        b = job // ntile
+        tile = job - b * ntile
+        r0 = (tile // tc) * TILE
+        c0 = (tile - (tile // tc) * tc) * TILE
+        for p in range(TILE * TILE):
+            # Consecutive rays run along the detector axis with the smaller voxel step (more cache reuse).
+            if rows_inner:
+                v = r0 + (p % TILE)
+                u = c0 + (p // TILE)
+            else:
+                v = r0 + (p // TILE)
+                u = c0 + (p % TILE)
+            if v < rows and u < cols:
+                dx = u * a0[b, 0] + v * a1[b, 0] + a2[b, 0]
+                dy = u * a0[b, 1] + v * a1[b, 1] + a2[b, 1]
+                dz = u * a0[b, 2] + v * a1[b, 2] + a2[b, 2]
+                length = _ray_length_mm(u, v, geom)
+                out[b, v, u] = _joseph_ray(flat, first, last, n0, n1, n2, src[b, 0] + PAD, src[b, 1] + PAD,
+                                           src[b, 2] + PAD, dx, dy, dz, length)
+
+
+@njit(parallel=True, fastmath=False, cache=True)
+def siddon_kernel(vol, first, last, src, a0, a1, a2, geom, rows_inner, out):
+    """Exact (Siddon) DRRs of a batch of poses; arguments as :func:`joseph_kernel`."""
+    n0, n1, n2 = vol.shape[0] - 2 * PAD, vol.shape[1] - 2 * PAD, vol.shape[2] - 2 * PAD
+    nbatch, rows, cols = out.shape
+    npix = rows * cols
+    for job in prange(nbatch * npix):
+        b = job // npix
+        p = job - b * npix
+        v = p // cols
+        u = p - v * cols
+        dx = u * a0[b, 0] + v * a1[b, 0] + a2[b, 0]
+        dy = u * a0[b, 1] + v * a1[b, 1] + a2[b, 1]
+        dz = u * a0[b, 2] + v * a1[b, 2] + a2[b, 2]
+        length = _ray_length_mm(u, v, geom)
+        out[b, v, u] = _siddon_ray(vol, n0, n1, n2, src[b, 0] + PAD, src[b, 1] + PAD, src[b, 2] + PAD,
+                                   dx, dy, dz, length)
+
+
+# --- plain NumPy references (slow; small volumes and detectors only) -------------------------------------------
+def ray_directions(a0, a1, a2, geom, rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel-space source-to-pixel vectors (rows * cols, 3) of one pose and their mm lengths (rows * cols,)."""
+    v, u = np.mgrid[0:rows, 0:cols].astype(float)
+    u, v = u.ravel(), v.ravel()
+    d = u[:, None] * a0 + v[:, None] * a1 + a2
+    length = np.sqrt(((u - geom[0]) * geom[2]) ** 2 + ((v - geom[1]) * geom[3]) ** 2 + geom[4] ** 2)
+    return d, length
+
+
+def _clip_reference(s, d, shape):
+    t0, t1 = 0.0, 1.0
+    for ax in range(3):
+        lo, hi = -0.5, shape[ax] - 0.5
+        if abs(d[ax]) < _EPS_DIR:
+            if not lo <= s[ax] <= hi:
+                return 1.0, 0.0
+            continue
+        ta, tb = sorted(((lo - s[ax]) / d[ax], (hi - s[ax]) / d[ax]))
+        t0, t1 = max(t0, ta), min(t1, tb)
+    return t0, t1
+
+
+def siddon_reference(vol, src, a0, a1, a2, geom, rows: int, cols: int) -> np.ndarray:
+    """Siddon's original formulation in NumPy: all plane crossings sorted, one voxel per interval (rows, cols)."""
+    vol = np.asarray(vol, dtype=np.float64)
+    d_all, length = ray_directions(a0, a1, a2, geom, rows, cols)
+    out = np.zeros(rows * cols)
+    shape = vol.shape
+    for r, d in enumerate(d_all):
+        t0, t1 = _clip_reference(src, d, shape)
+        if t1 <= t0:
+            continue
+        ts = [np.array([t0, t1])]
+        for ax in range(3):
+            if abs(d[ax]) >= _EPS_DIR:
+                planes = np.arange(shape[ax] + 1) - 0.5
+                t = (planes - src[ax]) / d[ax]
+                ts.append(t[(t > t0) & (t < t1)])
+        t = np.unique(np.concatenate(ts))
+        mid = 0.5 * (t[1:] + t[:-1])
+        idx = np.floor(src[None, :] + mid[:, None] * d[None, :] + 0.5).astype(int)
+        idx = np.clip(idx, 0, np.array(shape) - 1)
+        out[r] = np.sum(vol[idx[:, 0], idx[:, 1], idx[:, 2]] * np.diff(t)) * length[r]
+    return out.reshape(rows, cols).astype(np.float32)
+
+
+def joseph_reference(vol, src, a0, a1, a2, geom, rows: int, cols: int) -> np.ndarray:
+    """Joseph's method in NumPy, one ray at a time, slices vectorised (rows, cols)."""
+    vol = np.asarray(vol, dtype=np.float64)
+    d_all, length = ray_directions(a0, a1, a2, geom, rows, cols)
+    out = np.zeros(rows * cols)
+    shape = np.array(vol.shape)
+    for r, d in enumerate(d_all):
+        t0, t1 = _clip_reference(src, d, vol.shape)
+        if t1 <= t0:
+            continue
+        m = int(np.argmax(np.abs(d)))
+        others = [a for a in range(3) if a != m]
+        lo, hi = sorted((src[m] + t0 * d[m], src[m] + t1 * d[m]))
+        j = np.arange(max(int(np.floor(lo + 0.5)), 0), min(int(np.floor(hi + 0.5)), shape[m] - 1) + 1)
+        seg = np.minimum(j + 0.5, hi) - np.maximum(j - 0.5, lo)
+        t = (j - src[m]) / d[m]
+        idx = [None, None, None]
+        idx[m] = (j, j)
+        w = []
+        for a in others:
+            x = np.clip(src[a] + t * d[a], 0, shape[a] - 1)
+            i0 = np.minimum(np.floor(x).astype(int), shape[a] - 1)
+            i1 = np.minimum(i0 + 1, shape[a] - 1)
+            w.append((i0, i1, x - i0))
+        (ia0, ia1, fa), (ib0, ib1, fb) = w
+
+        def at(ia, ib, m=m, j=j, others=others):
+            ijk = [None, None, None]
+            ijk[m], ijk[others[0]], ijk[others[1]] = j, ia, ib
+            return vol[ijk[0], ijk[1], ijk[2]]
+
+        val = ((1 - fa) * ((1 - fb) * at(ia0, ib0) + fb * at(ia0, ib1))
+               + fa * ((1 - fb) * at(ia1, ib0) + fb * at(ia1, ib1)))
+        out[r] = np.sum(val * np.clip(seg, 0, None)) * length[r] / abs(d[m])
+    return out.reshape(rows, cols).astype(np.float32)
