@@ -128,7 +128,9 @@ def _errors(device, q, p, b, r_des):
 
 
 def _closest(device, p, b, r_des, seeds, free) -> np.ndarray:
-    """In-limit configuration minimising the target error (bounded least squares over the ``free`` joints)."""
+    """In-limit configuration minimising |p - p_target|^2 + (L |b - b_target|)^2 (5-DoF; for a pose the chordal
+    rotation distance |R - R_target|_F / sqrt 2), L = 1000 mm, by bounded least squares over the ``free`` joints
+    from several seeds."""
     lo, hi = device.lower[free], device.upper[free]
     ok = hi > lo
     idx = np.flatnonzero(free)[ok]
@@ -137,14 +139,13 @@ def _closest(device, p, b, r_des, seeds, free) -> np.ndarray:
         q = q0.copy()
         q[idx] = x
         t = K.fk_single(q, device.params)
-        if r_des is None:
-            e_o = np.cross(t[:3, 2], b)
-        else:
-            e_o = 0.5 * sum(np.cross(t[:3, c], r_des[:, c]) for c in range(3))
+        e_o = (t[:3, 2] - b) if r_des is None else (t[:3, :3] - r_des).ravel() / np.sqrt(2.0)
         return np.concatenate([t[:3, 3] - p, _ORIENT_LENGTH_MM * e_o])
 
     best, best_cost = None, np.inf
     for s in seeds:
+        if not np.all(np.isfinite(s)):
+            continue
         q0 = np.clip(np.asarray(s, dtype=float), device.lower, device.upper)
         x0 = np.clip(q0[idx], device.lower[idx] + 1e-12, device.upper[idx] - 1e-12)
         r = least_squares(resid, x0, bounds=(device.lower[idx], device.upper[idx]), args=(q0,), xtol=1e-12,

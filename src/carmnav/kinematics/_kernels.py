@@ -564,7 +564,7 @@ def mobile_search(p, b, phis, sigmas, phi_free, prm, lower, upper, cur, w, keepo
     """Minimum-cost 8-DoF solution of a beam target over (phi, th3) candidates, refined by pattern search.
     phis/sigmas (M,): starting phi (model, rad) and orbital branch; phi_free: whether phi may move (5-DoF
     target) or is fixed by the orientation (6-DoF). Returns (q (8,), cost); cost = inf when none is feasible."""
-    best = np.empty(8)
+    best = cur.copy()
     tmp = np.empty(8)
     best_cost = math.inf
     best_phi = 0.0
@@ -623,7 +623,8 @@ def clik(q0, p, b, r_des, full_pose, prm, lower, upper, k_null, max_iter, lam_ma
     Joints are scaled by their ranges. Step rule: dq = J# e - k_null (I - J# J) grad h (task gain 1 per
     iteration, i.e. a Gauss-Newton step), the scaled step clipped to 0.2 and each iterate clamped to the limits.
     Damping lambda^2 = lam_max^2 (1 - (s_min / eps_sv)^2) when the smallest singular value s_min < eps_sv.
-    Returns (q, iterations, position error mm, orientation error rad)."""
+    The returned q is the on-target iterate (errors < 1e-7 mm, 1e-10 rad) of lowest h when there is one, else
+    the last iterate. Returns (q, iterations, position error mm, orientation error rad)."""
     n = 8
     q = q0.copy()
     rng = np.empty(n)
@@ -639,6 +640,8 @@ def clik(q0, p, b, r_des, full_pose, prm, lower, upper, k_null, max_iter, lam_ma
     ep = 0.0
     eo = 0.0
     it = 0
+    best_q = q0.copy()
+    best_h = math.inf
     while it < max_iter:
         it += 1
         fk_into(q, prm, tf)
@@ -710,10 +713,19 @@ def clik(q0, p, b, r_des, full_pose, prm, lower, upper, k_null, max_iter, lam_ma
         if smax > 0.2:
             for i in range(n):
                 ds[i] *= 0.2 / smax
-        if ep < 1e-7 and eo < 1e-10 and dnull < 1e-9:
-            break
+        if ep < 1e-7 and eo < 1e-10:
+            hq = 0.0
+            for i in range(n):
+                hq += grad[i] * grad[i] * rng[i] * rng[i] * n
+            if hq < best_h:
+                best_h = hq
+                best_q[:] = q
+            if dnull < 1e-9:
+                break
         for i in range(n):
             q[i] = min(upper[i], max(lower[i], q[i] + rng[i] * ds[i]))
+    if best_h < math.inf:
+        q[:] = best_q
     fk_into(q, prm, tf)
     ep = math.sqrt((p[0] - tf[0, 3]) ** 2 + (p[1] - tf[1, 3]) ** 2 + (p[2] - tf[2, 3]) ** 2)
     if full_pose:
