@@ -11,14 +11,22 @@ is ``[-0.5, n - 0.5]`` along each axis). The rays of one pose are described by f
 
 Each ray is clipped to the box (and to 0 <= t <= 1: rays start at the source, which may lie inside the volume).
 
-Two methods:
+Three methods, one parallel kernel (:func:`cast_kernel`, 8x8 pixel tiles spread across threads):
 
+- ``runs`` (the default "fast" method): the exact radiological path of the piecewise-constant volume, walked
+  along the ray's dominant voxel axis m in runs of slices during which the ray stays in one voxel column of the
+  two other axes: each run is a contiguous sum when m is the contiguous axis of the array (hence the copies laid
+  out per ray axis), plus the two partial voxels at its ends. Precomputed occupied spans per column skip air.
 - ``joseph``: Joseph's slice stepping. Along the ray's dominant voxel axis m, one sample per slice (step one
   voxel), bilinear interpolation in the two other axes (coordinates clamped to the outer voxel centres, i.e. the
   volume is extended by its border values up to its box), each sample weighted by the mm length of the ray inside
-  that slice's slab ``[j - 0.5, j + 0.5]``. Rays are processed in 8x8 pixel tiles spread across threads.
+  that slice's slab ``[j - 0.5, j + 0.5]``: the integral of a (bi)linearly interpolated volume, smoother than the
+  piecewise-constant one, so it differs from the oracle at sharp edges.
 - ``siddon``: the exact radiological path: the sum over voxels of mu(voxel) times the length of the ray inside
-  that voxel (incremental Siddon / Jacobs). It is the test oracle.
+  that voxel (incremental Siddon / Jacobs over all three axes, no layout tricks). It is the test oracle.
+
+The kernels index a padded copy of mu (``PAD`` voxels of edge values on every side) so that no sample needs a
+bounds test; the docstring coordinates above are those of the unpadded volume.
 
 Output: line integral of mu (dimensionless) per pixel, float32, shape (B, rows, cols).
 """
@@ -31,9 +39,12 @@ import numpy as np
 from numba import njit, prange
 
 __all__ = [
+    "METHOD_JOSEPH",
+    "METHOD_RUNS",
+    "METHOD_SIDDON",
+    "PAD",
     "TILE",
-    "joseph_kernel",
-    "siddon_kernel",
+    "cast_kernel",
     "joseph_reference",
     "siddon_reference",
     "ray_directions",
@@ -267,17 +278,133 @@ def _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
 
 
 # --- kernels ----------------------------------------------------------------------------------------------------
-@njit(parallel=True, fastmath=False, cache=True)
-def joseph_kernel(vol, first, last, src, a0, a1, a2, geom, rows_inner, out):
-    """Joseph DRRs of a batch of poses.
+@njit(cache=True, inline="always")
+def _column_integral(flat, base, stm, ms, me, first, last):
+    """Integral over m in [ms, me] of the piecewise-constant column ``flat[base + j * stm]`` (voxel j covers
+    [j - 0.5, j + 0.5]), in voxel units along m. Only slices first..last can be nonzero (first > last: none)."""
+    if last < first:
+        return 0.0
+    ms = max(ms, first - 0.5)
+    me = min(me, last + 0.5)
+    if me <= ms:
+        return 0.0
+    js = int(math.floor(ms + 0.5))
+    je = int(math.floor(me + 0.5))
+    if js == je:
+        return (me - ms) * flat[base + js * stm]
+    total = (js + 0.5 - ms) * flat[base + js * stm] + (me - (je - 0.5)) * flat[base + je * stm]
+    acc0 = 0.0
+    acc1 = 0.0
+    acc2 = 0.0
+    acc3 = 0.0
+    j = js + 1
+    r = base + j * stm
+    while j + 3 < je:
+        acc0 += flat[r]
+        acc1 += flat[r + stm]
+        acc2 += flat[r + 2 * stm]
+        acc3 += flat[r + 3 * stm]
+        r += 4 * stm
+        j += 4
+    while j < je:
+        acc0 += flat[r]
+        r += stm
+        j += 1
+    return total + ((acc0 + acc1) + (acc2 + acc3))
 
+
+@njit(cache=True)
+def _runs_ray(flat, first, last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
+    """Exact radiological path of one ray, walked along its dominant axis m in column runs.
+
+    Between two crossings of an a- or b-voxel boundary the ray stays in one voxel column (ia, ib) along m, whose
+    contribution is a contiguous sum when m is the contiguous axis (plus the partial voxels at the run's ends).
+    Same result as :func:`_siddon_ray`; occupied spans skip the empty parts of each column.
+    """
+    t0, t1 = _clip(sx, sy, sz, dx, dy, dz, n0, n1, n2)
+    if t1 <= t0:
+        return 0.0
+    st1 = n2 + 2 * PAD
+    st0 = (n1 + 2 * PAD) * st1
+    ax, ay, az = abs(dx), abs(dy), abs(dz)
+    if ax >= ay and ax >= az:
+        sm, dm, stm = sx, dx, st0
+        sa, da, na, sta = sy, dy, n1, st1
+        sb, db, nb, stb = sz, dz, n2, 1
+    elif ay >= az:
+        sm, dm, stm = sy, dy, st1
+        sa, da, na, sta = sx, dx, n0, st0
+        sb, db, nb, stb = sz, dz, n2, 1
+    else:
+        sm, dm, stm = sz, dz, 1
+        sa, da, na, sta = sx, dx, n0, st0
+        sb, db, nb, stb = sy, dy, n1, st1
+    skip = stm == 1
+    pa = sm + t0 * dm
+    pb = sm + t1 * dm
+    m = min(pa, pb)
+    m_end = max(pa, pb)
+    step_a = da / dm
+    step_b = db / dm
+    xa = sa + (m - sm) * step_a
+    xb = sb + (m - sm) * step_b
+    ia = min(max(int(math.floor(xa + 0.5)), PAD), na + PAD - 1)
+    ib = min(max(int(math.floor(xb + 0.5)), PAD), nb + PAD - 1)
+    big = 1e300
+    ma, dma, sga = big, big, 0
+    mb, dmb, sgb = big, big, 0
+    if step_a > _EPS_DIR:
+        ma, dma, sga = m + (ia + 0.5 - xa) / step_a, 1.0 / step_a, 1
+    elif step_a < -_EPS_DIR:
+        ma, dma, sga = m + (ia - 0.5 - xa) / step_a, -1.0 / step_a, -1
+    if step_b > _EPS_DIR:
+        mb, dmb, sgb = m + (ib + 0.5 - xb) / step_b, 1.0 / step_b, 1
+    elif step_b < -_EPS_DIR:
+        mb, dmb, sgb = m + (ib - 0.5 - xb) / step_b, -1.0 / step_b, -1
+    acc = 0.0
+    nfirst = -(1 << 40)
+    nlast = 1 << 40
+    while m < m_end:
+        m_stop = min(ma, mb, m_end)
+        if m_stop > m:
+            f = first[ia, ib] if skip else nfirst
+            lst = last[ia, ib] if skip else nlast
+            acc += _column_integral(flat, ia * sta + ib * stb, stm, m, m_stop, f, lst)
+            m = m_stop
+        if m >= m_end:
+            break
+        if ma <= mb:
+            ia += sga
+            ma += dma
+            if ia < PAD or ia >= na + PAD:
+                break
+        else:
+            ib += sgb
+            mb += dmb
+            if ib < PAD or ib >= nb + PAD:
+                break
+    return acc * length_mm / abs(dm)
+
+
+METHOD_JOSEPH = 0
+METHOD_RUNS = 1
+METHOD_SIDDON = 2
+
+
+@njit(parallel=True, fastmath=False, cache=True)
+def cast_kernel(method, vol, col_first, col_last, cell_first, cell_last, src, a0, a1, a2, geom, rows_inner, out):
+    """DRRs of a batch of poses.
+
+    method : METHOD_JOSEPH (bilinear slice stepping), METHOD_RUNS (exact, column runs) or METHOD_SIDDON (exact,
+        incremental Siddon; the oracle).
     vol : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD) float32 C-contiguous mu, 1/mm, padded by PAD voxels of edge values
         on every side (the volume's own voxel (i, j, k) is vol[i + PAD, j + PAD, k + PAD]).
-    first, last : (n0 + 2 PAD, n1 + 2 PAD) int64 occupied spans along axis 2 per bilinear cell (see
-        ``_prepare.Layout``); Joseph rays whose dominant axis is 2 skip the slices outside them. Siddon ignores them.
+    col_first, col_last : (n0 + 2 PAD, n1 + 2 PAD) int64, per voxel column along axis 2 the first and last
+        (padded) index holding nonzero mu; cell_first, cell_last : the same over the 2x2 columns of a bilinear cell
+        (see ``_prepare.Layout``). Rays whose dominant axis is 2 skip the slices outside them (exact).
     src, a0, a1, a2 : (B, 3) float64, in the volume's own (unpadded) voxel coordinates.
-    geom : (5,) float64 [cu, cv, col_spacing_mm, row_spacing_mm, sdd_mm]. rows_inner : bool, walk each tile
-    down its columns (else along its rows); the result is the same. out : (B, rows, cols) float32, filled.
+    geom : (5,) float64 [cu, cv, col_spacing_mm, row_spacing_mm, sdd_mm]. rows_inner : bool, walk each 8x8 tile
+        down its columns (else along its rows); the result is the same. out : (B, rows, cols) float32, filled.
     """
     n0, n1, n2 = vol.shape[0] - 2 * PAD, vol.shape[1] - 2 * PAD, vol.shape[2] - 2 * PAD
     flat = vol.ravel()
@@ -290,6 +417,7 @@ def joseph_kernel(vol, first, last, src, a0, a1, a2, geom, rows_inner, out):
         tile = job - b * ntile
         r0 = (tile // tc) * TILE
         c0 = (tile - (tile // tc) * tc) * TILE
+        sx, sy, sz = src[b, 0] + PAD, src[b, 1] + PAD, src[b, 2] + PAD
         for p in range(TILE * TILE):
             # Consecutive rays run along the detector axis with the smaller voxel step (more cache reuse).
             if rows_inner:
@@ -303,27 +431,13 @@ def joseph_kernel(vol, first, last, src, a0, a1, a2, geom, rows_inner, out):
                 dy = u * a0[b, 1] + v * a1[b, 1] + a2[b, 1]
                 dz = u * a0[b, 2] + v * a1[b, 2] + a2[b, 2]
                 length = _ray_length_mm(u, v, geom)
-                out[b, v, u] = _joseph_ray(flat, first, last, n0, n1, n2, src[b, 0] + PAD, src[b, 1] + PAD,
-                                           src[b, 2] + PAD, dx, dy, dz, length)
-
-
-@njit(parallel=True, fastmath=False, cache=True)
-def siddon_kernel(vol, first, last, src, a0, a1, a2, geom, rows_inner, out):
-    """Exact (Siddon) DRRs of a batch of poses; arguments as :func:`joseph_kernel`."""
-    n0, n1, n2 = vol.shape[0] - 2 * PAD, vol.shape[1] - 2 * PAD, vol.shape[2] - 2 * PAD
-    nbatch, rows, cols = out.shape
-    npix = rows * cols
-    for job in prange(nbatch * npix):
-        b = job // npix
-        p = job - b * npix
-        v = p // cols
-        u = p - v * cols
-        dx = u * a0[b, 0] + v * a1[b, 0] + a2[b, 0]
-        dy = u * a0[b, 1] + v * a1[b, 1] + a2[b, 1]
-        dz = u * a0[b, 2] + v * a1[b, 2] + a2[b, 2]
-        length = _ray_length_mm(u, v, geom)
-        out[b, v, u] = _siddon_ray(vol, n0, n1, n2, src[b, 0] + PAD, src[b, 1] + PAD, src[b, 2] + PAD,
-                                   dx, dy, dz, length)
+                if method == METHOD_RUNS:
+                    val = _runs_ray(flat, col_first, col_last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)
+                elif method == METHOD_JOSEPH:
+                    val = _joseph_ray(flat, cell_first, cell_last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)
+                else:
+                    val = _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)
+                out[b, v, u] = val
 
 
 # --- plain NumPy references (slow; small volumes and detectors only) -------------------------------------------

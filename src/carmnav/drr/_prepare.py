@@ -29,19 +29,22 @@ class Layout(NamedTuple):
     mu : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD) float32 with
         ``mu[PAD:-PAD, PAD:-PAD, PAD:-PAD] == volume.mu.transpose(perm)``.
     perm : the axis permutation; ``perm[2]`` is the contiguous axis.
-    first, last : (n0 + 2 PAD, n1 + 2 PAD) int64: for the bilinear cell (a, b) (columns a..a+1 x b..b+1 along the
-        contiguous axis), the first and last index with any nonzero mu (first > last when all are zero). Joseph
-        rays running along the contiguous axis skip the rest, which is exact.
+    col_first, col_last : (n0 + 2 PAD, n1 + 2 PAD) int64: for the voxel column (a, b) along the contiguous axis,
+        the first and last index with nonzero mu (first > last when all are zero). Rays running along the
+        contiguous axis skip the rest, which is exact.
+    cell_first, cell_last : the same over the bilinear cell (columns a..a+1 x b..b+1), for the Joseph method.
     """
 
     mu: np.ndarray
     perm: tuple[int, int, int]
-    first: np.ndarray
-    last: np.ndarray
+    col_first: np.ndarray
+    col_last: np.ndarray
+    cell_first: np.ndarray
+    cell_last: np.ndarray
 
 
-def _occupied_spans(arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per bilinear cell (a, b), the first and last index along axis 2 where one of its 4 columns is nonzero."""
+def _occupied_spans(arr: np.ndarray):
+    """Per column (a, b) and per bilinear cell (a..a+1, b..b+1): first and last index along axis 2 with mu != 0."""
     nz = arr != 0
     n2 = arr.shape[2]
     anyc = nz.any(axis=2)
@@ -54,7 +57,10 @@ def _occupied_spans(arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             first[: first.shape[0] - da, : first.shape[1] - db], first_c[da:, db:])
         last[: last.shape[0] - da, : last.shape[1] - db] = np.maximum(
             last[: last.shape[0] - da, : last.shape[1] - db], last_c[da:, db:])
-    return np.ascontiguousarray(first, dtype=np.int64), np.ascontiguousarray(last, dtype=np.int64)
+    def c(x):
+        return np.ascontiguousarray(x, dtype=np.int64)
+
+    return c(first_c), c(last_c), c(first), c(last)
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,8 +114,7 @@ class DRRVolume:
                 arr = np.pad(self.mu.transpose(perm), PAD, mode="edge")
                 arr = np.ascontiguousarray(arr, dtype=np.float32)
                 arr.setflags(write=False)
-                first, last = _occupied_spans(arr)
-                lay = Layout(arr, perm, first, last)
+                lay = Layout(arr, perm, *_occupied_spans(arr))
                 self._cache[key] = lay
         return lay
 
