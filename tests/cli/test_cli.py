@@ -54,3 +54,35 @@ def test_demo_quick(tmp_path):
     results = json.loads((tmp_path / "d" / "results.json").read_text())
     assert results["version"] == 1
     assert results["stages"]["phantom"]["n_markers"] == 11
+
+
+def test_plan_cli_end_to_end(tmp_path):
+    from carmnav.demo._room import default_room, demo_base_pose
+    from carmnav.io import read_json, read_transform, write_transform
+    from carmnav.phantom import PhantomConfig, make_phantom
+
+    ph = make_phantom(0, PhantomConfig(spacing_mm=3.0))
+    ph.save(tmp_path / "ph")
+    room = default_room(ph)
+    write_transform(tmp_path / "tct.json", room.tracker_from_ct, "ct", "tracker")
+    write_transform(tmp_path / "tbase.json", demo_base_pose(), "base", "tracker")
+    args = ["plan", str(tmp_path / "ph" / "ct.nii.gz"), "--roi", "vertebrae_L3", "--tracker-from-ct",
+            str(tmp_path / "tct.json"), "--hand", "60,90,1100,30", "--device", "arcadis-varic",
+            "--tracker-from-base", str(tmp_path / "tbase.json"), "--out", str(tmp_path / "plan.json"),
+            "--figure", str(tmp_path / "plan.png"), "--preview", str(tmp_path / "drr.png"),
+            "--surface", str(tmp_path / "ph" / "skin.ply"), "--surface-frame", "ct",
+            "--table=-1000,-250,870,1000,250,900"]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    plan = read_json(tmp_path / "plan.json")
+    assert set(plan["source_pose"]) == {"x_mm", "y_mm", "z_mm", "alpha_deg", "beta_deg", "gamma_deg", "roll_deg"}
+    d = np.cos(np.radians([plan["source_pose"][k] for k in ("alpha_deg", "beta_deg", "gamma_deg")]))
+    assert np.allclose(d, np.array(plan["tracker_from_source"])[:3, 2], atol=1e-9)
+    assert plan["joints_fixed_base"]["reachable"] and plan["joints_mobile_base"]["reachable"]
+    assert plan["clearances_mm"]["hand_0"] >= 20 - 1e-6
+    assert set(plan["clearances_mm"]) >= {"source_to_surface", "detector_to_surface", "source_to_table"}
+    assert np.allclose(read_transform(tmp_path / "tct.json"), room.tracker_from_ct)
+    for f in ("plan.png", "drr.png"):
+        assert (tmp_path / f).stat().st_size > 1000
+    bad = runner.invoke(app, args[:3] + ["--roi", "vertebrae_L9", "--out", str(tmp_path / "p2.json")])
+    assert bad.exit_code != 0 and not (tmp_path / "p2.json").exists()

@@ -202,3 +202,52 @@ def test_uncertainty_translation_analytic_and_sampling():
                           n_samples=3000)
     assert np.allclose(lin["roi_shift_px_std"], mc["roi_shift_px_std"], rtol=0.08)
     assert lin["beam_angle_std_deg"] == pytest.approx(mc["beam_angle_std_deg"], rel=0.08)
+
+
+def _device_request(hands=(), reach="mobile", **kw):
+    from carmnav.demo._room import demo_base_pose
+    from carmnav.kinematics import load_device
+
+    dev = load_device("arcadis-varic")
+    kw.setdefault("near_mm", 300.0)
+    kw.setdefault("far_mm", 450.0)
+    return PlanRequest(roi_centre_mm=[0, 0, 967], beam_direction=[0, 0, 1], projector=dev.projector(np.eye(4)),
+                       hands=hands, device=dev, tracker_from_base=demo_base_pose(), current_q=dev.home, reach=reach,
+                       **kw)
+
+
+@pytest.mark.parametrize("method", ["paper", "optimal"])
+def test_joint_targets_reproduce_the_planned_pose(method):
+    from carmnav.demo._room import demo_base_pose
+    from carmnav.kinematics import joints_from_dict, load_device
+
+    dev = load_device("arcadis-varic")
+    plan = plan_view(_device_request([Hand([60, 90, 1100], radius_mm=30)]), method=method)
+    for key in ("joints_fixed_base", "joints_mobile_base"):
+        j = getattr(plan, key)
+        assert j["reachable"] and j["within_limits"]
+        q = joints_from_dict(j["joints"])
+        assert np.all(dev.within_limits(q))
+        fk = demo_base_pose() @ dev.fk(q)
+        assert np.allclose(fk[:3, 3], plan.tracker_from_source[:3, 3], atol=1e-6)
+        assert np.allclose(fk[:3, 2], plan.tracker_from_source[:3, 2], atol=1e-9)
+        names = [m["joint"] for m in j["moves"]]
+        base_moves = [i for i, n in enumerate(names) if n.startswith("base")]
+        assert base_moves == list(range(len(base_moves))), "base joints move first"
+
+
+def test_unreachable_view_is_refused_with_reason():
+    # The Arcadis C is rigid: with the lift at most 450 mm the source cannot go 1000 mm below an ROI at 967 mm.
+    for method in ("paper", "optimal"):
+        with pytest.raises(PlanningError, match="cannot reach.*closest reachable pose is [0-9.]+ mm"):
+            plan_view(_device_request(near_mm=800.0, far_mm=900.0), method=method)
+
+
+def test_device_without_base_pose_is_refused():
+    from carmnav.kinematics import load_device
+
+    dev = load_device("arcadis-varic")
+    req = PlanRequest(roi_centre_mm=[0, 0, 967], beam_direction=[0, 0, 1], projector=dev.projector(np.eye(4)),
+                      device=dev)
+    with pytest.raises(PlanningError, match="tracker_from_base"):
+        plan_view(req)

@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "carmnav.cli._phantom",
     "carmnav.cli._demo",
     "carmnav.cli._kinematics",
+    "carmnav.cli._plan",
 )
 
 app = typer.Typer(

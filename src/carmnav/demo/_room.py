@@ -42,3 +42,12 @@ def default_room(phantom, sdd_mm: float = 1000.0, detector_px: int = 256, pixel_
         table_max_mm=np.array([1000.0, 250.0, TABLE_TOP_Z_MM]),
         imager=Projector(sdd_mm, (detector_px, detector_px), (pixel_mm, pixel_mm)),
     )
+
+
+def demo_base_pose() -> np.ndarray:
+    """``tracker_from_base`` of the demo C-arm: its base frame 0 on the floor 1611 mm from the table's long axis
+    on the -y side, turned +90 deg so the arm reaches across the table (the Arcadis Varic home pose then puts the
+    source under the table centre)."""
+    from carmnav.geometry import from_euler
+
+    return from_euler("z", [np.pi / 2], [0.0, -1611.0, 0.0])

@@ -103,5 +103,5 @@ def costs(request, cand: Candidates) -> dict[str, np.ndarray]:
     droll = np.angle(np.exp(1j * (cand.roll - request.roll_rad)))
     roll = (droll / np.pi) ** 2
     w = request.weights
-    total = w.get("alara", 1.0) * alara + w.get("tilt", 1.0) * tilt + w.get("roll", 0.05) * roll
+    total = w.get("alara", 1.0) * alara + w.get("tilt", 1.0) * tilt + w.get("roll", 0.2) * roll
     return {"alara": alara, "tilt": tilt, "roll": roll, "total": total}

@@ -41,7 +41,7 @@ def _joints(j):
     if j is None:
         return None
     if isinstance(j, dict):
-        return j
+        return {k: v for k, v in j.items() if k != "q"}
     to_dict = getattr(j, "to_dict", None)
     return to_dict() if to_dict else j
 

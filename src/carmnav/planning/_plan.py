@@ -71,6 +71,41 @@ def _hard_constraints(request: PlanRequest, cand: Candidates, need_collisions: b
     return ok, margins, clear
 
 
+_MAX_IK_REJECTIONS = 25  # unreachable candidates tried before the planner gives up
+
+
+class _Unreachable(Exception):
+    pass
+
+
+def _reachable(request, one: Candidates) -> bool:
+    """Beam reachability (the roll does not matter to a 5-DoF beam target), cached per request."""
+    from carmnav.planning._joints import reachable
+
+    if request.device is None or request.reach == "none":
+        return True
+    cache = request.__dict__.setdefault("_reach_cache", {})
+    key = tuple(np.round(np.r_[one.source[0], one.beam[0] * 1e3], 3))
+    if key not in cache:
+        if sum(1 for v in cache.values() if not v) >= _MAX_IK_REJECTIONS:
+            raise _Unreachable
+        cache[key] = reachable(request, make_transform(one.rotation[0], one.source[0]))
+    return cache[key]
+
+
+def _unreachable_error(request) -> PlanningError:
+    from carmnav.planning._joints import _ik
+
+    n = sum(1 for v in request.__dict__.get("_reach_cache", {}).values() if not v)
+    far = make_candidates(request, request.far_mm, 0.0, 0.0, request.roll_rad)
+    res = _ik(request, make_transform(far.rotation[0], far.source[0]), request.reach)
+    return PlanningError(
+        f"the {request.device.name} cannot reach the poses that satisfy the other constraints with a "
+        f"{request.reach} base ({n} candidates rejected as unreachable; at the far point on the wanted beam the "
+        f"closest reachable pose is {res.residual_mm:.1f} mm and {np.degrees(res.residual_rad):.1f} deg away): "
+        "move the base (reach=mobile), change [near, far] or the view")
+
+
 def _distances(request, step_mm: float = _DIST_STEP_MM):
     n = max(2, int(np.ceil((request.far_mm - request.near_mm) / step_mm)) + 1)
     return np.linspace(request.far_mm, request.near_mm, n)  # far first: ALARA order
@@ -108,12 +143,18 @@ def _paper(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
         trace.append((cand, ok))
         for k, v in _count_rejections(margins, ok).items():
             rejected[k] = rejected.get(k, 0) + v
-        idx = np.flatnonzero(ok)
-        return (cand.take(idx[:1]), margins) if len(idx) else (None, margins)
+        for i in np.flatnonzero(ok):
+            one = cand.take([i])
+            if _reachable(request, one):
+                return one, margins
+            rejected["unreachable"] = rejected.get("unreachable", 0) + 1
+        return None, margins
 
     found, margins = translation(0.0, 0.0)
     if found is not None:
         return found, "translation", {"rejected": rejected, "trace": trace}
+    if rejected.get("unreachable") and (request.max_shift_rad <= 0 or not request.hands):
+        raise _Unreachable  # the paper's rotation mode turns away from a hand; without one it cannot help
     if request.max_shift_rad <= 0 or not request.hands:
         name, m = _worst_violation(margins)
         raise PlanningError(f"no source distance in [{request.near_mm:g}, {request.far_mm:g}] mm satisfies "
@@ -140,6 +181,8 @@ def _paper(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
         found, margins = translation(k * _ANGLE_STEP_RAD, azimuth)
         if found is not None:
             return found, "rotation", {"rejected": rejected, "trace": trace}
+    if rejected.get("unreachable"):
+        raise _Unreachable
     name, m = _worst_violation(margins)
     raise PlanningError(f"no pose within {np.degrees(request.max_shift_rad):.0f} deg of the wanted beam and "
                         f"[{request.near_mm:g}, {request.far_mm:g}] mm satisfies {name} (short by {-m:.1f} mm at "
@@ -151,7 +194,8 @@ def _optimal(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
     then collisions in cost order; the paper's answer is always among the candidates, so the result is never
     worse on the cost."""
     ideal = make_candidates(request, request.far_mm, 0.0, 0.0, request.roll_rad)
-    if _hard_constraints(request, ideal)[0][0]:  # the unconstrained optimum (cost 0) is feasible
+    # the unconstrained optimum (cost 0): far point on the wanted beam
+    if _hard_constraints(request, ideal)[0][0] and _reachable(request, ideal):
         return ideal, "optimal", {"rejected": {}, "trace": [(ideal, np.ones(1, bool))]}
     dists = _distances(request, 4 * _DIST_STEP_MM)
     n_rings = max(1, int(np.ceil(request.max_shift_rad / np.deg2rad(1.5))))
@@ -182,15 +226,22 @@ def _optimal(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
         for k, v in _count_rejections(margins, ok).items():
             if not k.startswith("hand"):
                 rejected[k] = rejected.get(k, 0) + v
-        if ok.any():
-            chosen = sub.take(np.flatnonzero(ok)[:1])
+        for i in np.flatnonzero(ok):
+            one = sub.take([i])
+            if _reachable(request, one):
+                chosen = one
+                break
+            rejected["unreachable"] = rejected.get("unreachable", 0) + 1
+        if chosen is not None:
             break
     trace_ok = ok_hands.copy()
     try:
         paper, _, _ = _paper(request, shape)
-    except PlanningError:
+    except (PlanningError, _Unreachable):
         paper = None
     if chosen is None and paper is None:
+        if rejected.get("unreachable"):
+            raise _Unreachable
         _, margins, _ = _hard_constraints(request, cand.take(np.argsort(-hands.min(axis=1))[:64]
                                                              if hands.shape[1] else np.arange(min(64, len(cand)))))
         name, m = _worst_violation(margins)
@@ -246,7 +297,8 @@ def _refine(request, best: Candidates, shape) -> Candidates:
         return best
     cand = build(res.x)
     ok, _, _ = _hard_constraints(request, cand)
-    if ok[0] and costs(request, cand)["total"][0] < costs(request, best)["total"][0] - 1e-9:
+    better = costs(request, cand)["total"][0] < costs(request, best)["total"][0] - 1e-9
+    if ok[0] and better and _reachable(request, cand):
         return cand
     return best
 
@@ -261,9 +313,15 @@ def plan_view(request: PlanRequest, method: str = "optimal", cone: str = "rectan
     if method not in METHODS:
         raise PlanningError(f"unknown planning method {method!r}; use one of {', '.join(METHODS)}")
     t0 = time.perf_counter()
+    from carmnav.planning._joints import attach_joints, check_device_request
+
+    check_device_request(request)
     _check_hands_outside_patient(request)
     shape = cone_shape(request.projector, cone)
-    chosen, mode, info = (_paper if method == "paper" else _optimal)(request, shape)
+    try:
+        chosen, mode, info = (_paper if method == "paper" else _optimal)(request, shape)
+    except _Unreachable:
+        raise _unreachable_error(request) from None
     ok, margins, clear = _hard_constraints(request, chosen, exact=True)
     if not ok[0]:  # pragma: no cover - both methods only return feasible candidates
         raise AssertionError("planner returned an infeasible pose")
@@ -290,8 +348,6 @@ def plan_view(request: PlanRequest, method: str = "optimal", cone: str = "rectan
         projector=request.projector.with_pose(tracker_from_source),
         trace=trace,
     )
-    from carmnav.planning._joints import attach_joints
-
     attach_joints(plan, request)
     plan.time_s = time.perf_counter() - t0
     return plan

@@ -91,8 +91,9 @@ class PlanRequest:
         (a sphere of ``tube_radius_mm`` about the focal spot) to the surface and table.
     weights : cost weights: "alara" (source distance below far), "tilt" (beam off the wanted direction),
         "roll" (roll change).
-    device, current_q, tracker_from_base : the C-arm (carmnav.kinematics), its joints and where its base is, for
-        reachability and joint targets; optional.
+    device, current_q, tracker_from_base : the C-arm (a carmnav.kinematics Device), its joints now (default: home)
+        and where its base frame 0 is in the tracker, for reachability and joint targets; optional.
+    reach : which kinematics must reach the pose: "mobile" (8 joints, default), "fixed" (base stays) or "none".
     """
 
     roi_centre_mm: np.ndarray
@@ -112,10 +113,11 @@ class PlanRequest:
     detector_depth_mm: float = 100.0
     source_clearance_mm: float = 20.0
     tube_radius_mm: float = 120.0
-    weights: dict = field(default_factory=lambda: {"alara": 1.0, "tilt": 1.0, "roll": 0.05})
+    weights: dict = field(default_factory=lambda: {"alara": 1.0, "tilt": 1.0, "roll": 0.2})
     device: object = None
     current_q: np.ndarray | None = None
     tracker_from_base: np.ndarray | None = None
+    reach: str = "mobile"
 
     def __post_init__(self):
         object.__setattr__(self, "roi_centre_mm", _vec3(self.roi_centre_mm, "ROI centre"))
@@ -141,6 +143,8 @@ class PlanRequest:
         if self.margin_mm < 0:
             raise PlanningError(f"hand margin must be >= 0 mm, got {self.margin_mm}")
         object.__setattr__(self, "hands", tuple(self.hands))
+        if self.reach not in ("mobile", "fixed", "none"):
+            raise PlanningError(f"reach must be 'mobile', 'fixed' or 'none', got {self.reach!r}")
         if self.surface_points_mm is not None:
             pts = np.asarray(self.surface_points_mm, dtype=float).reshape(-1, 3)
             object.__setattr__(self, "surface_points_mm", pts)

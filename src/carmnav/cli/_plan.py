@@ -1,0 +1,143 @@
+"""``carmnav plan``: the reference source pose for an ROI, with joint targets, a figure and a DRR preview."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from carmnav.errors import InputError
+
+
+def _parse_xyz(text: str, what: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != 3 or not np.all(np.isfinite(vals)):
+        raise InputError(f"{what} must be x,y,z in mm (tracker frame), got {text!r}")
+    return vals
+
+
+def _parse_hand(text: str, i: int):
+    """``x,y,z`` (a point), ``x,y,z,r`` (a sphere) or ``x0,y0,z0,x1,y1,z1,r`` (a forearm capsule), mm."""
+    from carmnav.planning import Hand
+
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) == 3:
+        return Hand(v, name=f"hand {i}")
+    if len(v) == 4:
+        return Hand(v[:3], radius_mm=v[3], name=f"hand {i}")
+    if len(v) == 7:
+        return Hand(v[:3], v[3:6], radius_mm=v[6], name=f"hand {i}")
+    raise InputError(f"--hand must be x,y,z or x,y,z,radius or x0,y0,z0,x1,y1,z1,radius (mm), got {text!r}")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def plan(
+        ct: Path = typer.Argument(..., help="CT volume (its labels.nii.gz beside it, or --labels)."),
+        roi: str = typer.Option(..., help="ROI label name, e.g. vertebrae_L3."),
+        tracker_from_ct: Path = typer.Option(None, "--tracker-from-ct", help="Transform file ct -> tracker "
+                                             "(default: identity, plan in the CT frame)."),
+        hand: list[str] = typer.Option([], help="Hand: x,y,z[,radius] or x0,y0,z0,x1,y1,z1,radius (mm, "
+                                       "tracker frame); repeat for several."),
+        labels: Path = typer.Option(None, help="Label map (default: labels.nii.gz beside the CT)."),
+        view: str = typer.Option("ap", help="normal, ap, lateral, oblique, bullseye, needle_progression."),
+        angle_deg: float = typer.Option(0.0, help="Oblique angle about the ROI's superior axis."),
+        axis: str = typer.Option(None, help="x,y,z axis in the CT frame for bullseye / needle_progression."),
+        near_mm: float = typer.Option(300.0, help="Nearest allowed source-to-ROI distance."),
+        far_mm: float = typer.Option(450.0, help="Farthest allowed source-to-ROI distance."),
+        margin_mm: float = typer.Option(20.0, help="Hands must stay this far outside the X-ray cone."),
+        max_shift_deg: float = typer.Option(10.0, help="Largest tilt of the beam off the wanted direction."),
+        method: str = typer.Option("optimal", help="optimal (default) or paper (Algorithm 1)."),
+        device: str = typer.Option(None, help="Device profile name or TOML path, e.g. arcadis-varic."),
+        tracker_from_base: Path = typer.Option(None, "--tracker-from-base", help="Transform file base -> "
+                                               "tracker: where the C-arm's base frame 0 stands (with --device)."),
+        current: Path = typer.Option(None, help="Joint configuration file: the C-arm's joints now."),
+        reach: str = typer.Option("mobile", help="mobile, fixed or none: which kinematics must reach the pose."),
+        surface: Path = typer.Option(None, help="Patient surface mesh (PLY), e.g. the appearance model's mesh.ply."),
+        surface_frame: str = typer.Option("tracker", help="Frame of --surface: tracker or ct."),
+        table: str = typer.Option(None, help="Table box xmin,ymin,zmin,xmax,ymax,zmax (mm, tracker frame)."),
+        sdd_mm: float = typer.Option(1000.0, help="Source-to-detector distance without --device."),
+        size: int = typer.Option(256, help="Detector pixels per side without --device."),
+        spacing_mm: float = typer.Option(1.0, help="Detector pixel spacing without --device."),
+        out: Path = typer.Option(..., help="Plan file to write (JSON)."),
+        figure: Path = typer.Option(None, help="PNG of the planning plane (cone, hands, candidates)."),
+        preview: Path = typer.Option(None, help="DRR at the planned pose (.png or .npy)."),
+    ) -> None:
+        """Plan the X-ray source pose for an ROI: beam through its centre, ALARA, hands out of the cone."""
+        from carmnav.ct import load_labels, load_volume
+        from carmnav.geometry import Projector
+        from carmnav.io import read_transform
+        from carmnav.planning import plan_view as run_plan
+        from carmnav.planning import request_for_roi, write_plan
+
+        ct_path = Path(ct)
+        lab_path = labels or ct_path.parent / "labels.nii.gz"
+        if not lab_path.exists():
+            raise InputError(f"{lab_path}: label map not found; give --labels")
+        lm = load_labels(lab_path)
+        t_ct = read_transform(tracker_from_ct, "ct", "tracker") if tracker_from_ct else np.eye(4)
+        dev = q_now = t_base = None
+        if device:
+            from carmnav.kinematics import load_device, read_joints
+
+            dev = load_device(device)
+            projector = dev.projector(np.eye(4))
+            if tracker_from_base is None:
+                raise InputError("--device needs --tracker-from-base (where the C-arm base stands, base -> tracker)")
+            t_base = read_transform(tracker_from_base, "base", "tracker")
+            q_now = read_joints(current, default=dev.home)[0] if current else dev.home
+        else:
+            projector = Projector(sdd_mm, (size, size), (spacing_mm, spacing_mm))
+        view_kw = {"angle_deg": angle_deg}
+        if axis:
+            view_kw["axis_ct"] = _parse_xyz(axis, "--axis")
+        extra = {}
+        if surface:
+            from carmnav.ct import read_ply
+            from carmnav.planning import surface_from_mesh
+
+            if surface_frame not in ("tracker", "ct"):
+                raise InputError(f"--surface-frame must be tracker or ct, got {surface_frame!r}")
+            pts, nrm = surface_from_mesh(read_ply(surface), t_ct if surface_frame == "ct" else None)
+            extra.update(surface_points_mm=pts, surface_normals=nrm)
+        if table:
+            from carmnav.planning import Table
+
+            try:
+                tb = [float(x) for x in table.split(",")]
+            except ValueError:
+                tb = []
+            if len(tb) != 6:
+                raise InputError(f"--table must be xmin,ymin,zmin,xmax,ymax,zmax in mm, got {table!r}")
+            extra["table"] = Table(tb[:3], tb[3:])
+        req = request_for_roi(
+            lm, roi, t_ct, projector, view=view, hands=[_parse_hand(h, i) for i, h in enumerate(hand)],
+            near_mm=near_mm, far_mm=far_mm, margin_mm=margin_mm, max_shift_rad=np.deg2rad(max_shift_deg),
+            device=dev, current_q=q_now, tracker_from_base=t_base, reach=reach if dev else "none", **view_kw, **extra,
+        )
+        result = run_plan(req, method=method)
+        write_plan(out, result)
+        typer.echo(f"{result.method} plan ({result.mode}): source at distance {result.distance_mm:.1f} mm, tilt "
+                   f"{np.degrees(result.tilt_rad):.2f} deg, cost {result.cost['total']:.4f} -> {out}")
+        if figure:
+            from carmnav.ct import atomic_write
+            from carmnav.planning import plan_figure
+
+            png = plan_figure(result, req)
+            atomic_write(figure, lambda p: p.write_bytes(png), suffix=".png")
+        if preview:
+            from carmnav.drr import render
+            from carmnav.io import write_image
+
+            vol = load_volume(ct_path)
+            proj = result.projector
+            factor = max(1, int(np.ceil(max(proj.size_px) / 512)))
+            image = render(vol, t_ct, proj.downsampled(factor) if factor > 1 else proj)
+            write_image(preview, image if preview.suffix.lower() != ".png" else 1 - np.exp(-image))

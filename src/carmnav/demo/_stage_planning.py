@@ -1,0 +1,89 @@
+"""Demo stage: plan the AP view of L3 with the surgeon's hand near the beam, on the Arcadis Varic model."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from carmnav.demo._context import DemoContext, StageResult
+from carmnav.demo._room import default_room, demo_base_pose
+from carmnav.report import Section, image_panel
+
+NAME = "planning"
+ROI = "vertebrae_L3"
+
+
+def run(ctx: DemoContext) -> StageResult:
+    from carmnav.ct import roi
+    from carmnav.drr import render
+    from carmnav.kinematics import load_device
+    from carmnav.planning import (
+        Hand,
+        Table,
+        plan_figure,
+        plan_uncertainty,
+        plan_view,
+        request_for_roi,
+        surface_from_mesh,
+        write_plan,
+    )
+
+    ph = ctx.state["phantom"]
+    room = default_room(ph)
+    # The planner works with the registered CT pose when registration ran, else with the true one.
+    t_ct = ctx.state.get("tracker_from_ct", room.tracker_from_ct)
+    device = load_device("arcadis-varic")
+    t_base = demo_base_pose()
+    pts, nrm = surface_from_mesh(ph.skin_mesh(), room.tracker_from_ct)
+    centre = roi(ph.labels, ROI).centre_ct
+    c_tr = t_ct[:3, :3] @ centre + t_ct[:3, 3]
+    # the surgeon's hand and forearm above the back, reaching towards the ROI
+    hand = Hand(c_tr + [40, 90, 135], c_tr + [200, 300, 215], radius_mm=40, name="right hand")
+    common = dict(hands=[hand], surface_points_mm=pts, surface_normals=nrm,
+                  table=Table(room.table_min_mm, room.table_max_mm), near_mm=300.0, far_mm=450.0, device=device,
+                  tracker_from_base=t_base, current_q=device.home)
+    req = request_for_roi(ph.labels, ROI, t_ct, device.projector(np.eye(4)), view="ap", **common)
+    plans = {m: plan_view(req, method=m) for m in ("paper", "optimal")}
+    best = plans["optimal"]
+    unc = None
+    if "tracker_from_ct_cov" in ctx.state:
+        unc = plan_uncertainty(best, t_ct, centre, cov_ct=ctx.state["tracker_from_ct_cov"],
+                               cov_source=np.diag([1e-6] * 3 + [0.25] * 3),
+                               roi_normal_ct=roi(ph.labels, ROI).axes_ct[:, 1])
+    out = ctx.out_dir / "planning"
+    write_plan(out / "plan.json", best, unc)
+    write_plan(out / "plan_paper.json", plans["paper"])
+    proj = best.projector.downsampled(4 if ctx.quick else 2)
+    preview = render(ph.volume, room.tracker_from_ct, proj)
+    results = {
+        "roi": ROI,
+        "plan_file": "planning/plan.json",
+        **{m: {"mode": p.mode, "distance_mm": p.distance_mm, "tilt_deg": float(np.degrees(p.tilt_rad)),
+               "cost": p.cost["total"], "hand_clearance_mm": p.clearances_mm["hand_0"], "time_s": p.time_s,
+               "fixed_base_reachable": p.joints_fixed_base["reachable"],
+               "mobile_base_reachable": p.joints_mobile_base["reachable"]} for m, p in plans.items()},
+    }
+    if unc is not None:
+        results["uncertainty"] = {"roi_shift_px_95": unc["roi_shift_px_95"],
+                                  "roi_shift_mm_at_roi_std": unc["roi_shift_mm_at_roi_std"].tolist(),
+                                  "beam_angle_std_deg": unc.get("beam_angle_std_deg")}
+    moves = ", ".join(f"{m['joint']} {m['delta']:+.1f}" for m in best.joints_mobile_base["moves"])
+    table = {f"{m}: mode": p.mode for m, p in plans.items()}
+    for m, p in plans.items():
+        table[f"{m}: distance (mm) / tilt (deg)"] = f"{p.distance_mm:.1f} / {np.degrees(p.tilt_rad):.2f}"
+        table[f"{m}: cost"] = round(p.cost["total"], 4)
+        table[f"{m}: hand clearance (mm)"] = round(p.clearances_mm["hand_0"], 1)
+        table[f"{m}: time (ms)"] = round(1000 * p.time_s, 1)
+    table["optimal: moves (mobile base, base first)"] = moves
+    section = Section(
+        "Reference-pose planning",
+        text=(f"AP view of {ROI}: beam through its centre along its anatomical AP axis, source distance in [300, "
+              "450] mm, the surgeon's hand and forearm (a 40 mm capsule) at least 20 mm outside the X-ray cone, the "
+              "tube and detector housings clear of the skin and the table, reachable by the Arcadis Varic model. "
+              "The paper's Algorithm 1 and the default constrained optimisation, side by side."),
+        tables=[("plans", table)],
+        figures=[(f"{m} method: the plane of the hand and the beam (cone, candidates, chosen source)",
+                  plan_figure(p, req)) for m, p in plans.items()]
+        + [("Preview: the DRR the optimal plan will give", image_panel([("planned view", preview)]))],
+    )
+    ctx.state["plan"] = best
+    return StageResult(section, results)
