@@ -63,6 +63,7 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
         (b'{"a": 1}', "version"),
         (b'{"version": 2}', "version"),
         (b'{"version": "1"}', "version"),
+        (b'{"version": true}', "version"),
         (b"\xff\xfe{}", "not valid JSON"),
         (b"[" * 100000 + b"]" * 100000, "not valid JSON"),
         (b"", "not valid JSON"),

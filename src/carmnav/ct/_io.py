@@ -142,14 +142,90 @@ def _sitk_to_array(img, source: str):
     return arr, RAS_FROM_LPS @ lps_from_voxel
 
 
+_MET_BYTES = {"MET_CHAR": 1, "MET_UCHAR": 1, "MET_SHORT": 2, "MET_USHORT": 2, "MET_INT": 4, "MET_UINT": 4,
+              "MET_LONG": 4, "MET_ULONG": 4, "MET_LONG_LONG": 8, "MET_ULONG_LONG": 8, "MET_FLOAT": 4,
+              "MET_DOUBLE": 8}
+
+
+def _check_metaimage_header(path: Path) -> None:
+    """Validate a MetaImage (.mha/.mhd) header before ITK parses it.
+
+    ITK's MetaIO trusts the header: a negative ``NDims`` crashes the process (segmentation fault) and a corrupt
+    ``DimSize`` makes it allocate whatever the header says. The fields that size the image are checked here,
+    and for inline raw data (``ElementDataFile = LOCAL``) the bytes present against the bytes announced.
+    """
+    with open(path, "rb") as f:
+        head = f.read(1 << 16)
+    fields: dict[str, str] = {}
+    data_offset = None
+    pos = 0
+    while pos < len(head):
+        end = head.find(b"\n", pos)
+        line_end = len(head) if end < 0 else end + 1
+        line = head[pos:line_end].decode("latin-1").strip()
+        pos = line_end
+        if "=" not in line:
+            continue
+        key, _, value = line.partition("=")
+        fields[key.strip().lower()] = value.strip()
+        if key.strip().lower() == "elementdatafile":
+            data_offset = pos
+            break
+    if data_offset is None:
+        raise VolumeFileError(f"{path}: not a MetaImage file (no 'ElementDataFile' line in its header)")
+
+    def numbers(key, count, kind):
+        if key not in fields:
+            return None
+        try:
+            vals = [kind(v) for v in fields[key].split()]
+        except ValueError:
+            vals = []
+        if len(vals) != count or not all(np.isfinite(vals)):
+            raise VolumeFileError(f"{path}: corrupt MetaImage header: {key} = {fields[key][:60]!r} "
+                                  f"(expected {count} numbers)")
+        return vals
+
+    ndims = numbers("ndims", 1, int)
+    if ndims is None or not 1 <= ndims[0] <= 8:
+        raise VolumeFileError(f"{path}: corrupt MetaImage header: NDims = {fields.get('ndims')!r}")
+    n = ndims[0]
+    dims = numbers("dimsize", n, int)
+    if dims is None or min(dims) < 1:
+        raise VolumeFileError(f"{path}: corrupt MetaImage header: DimSize = {fields.get('dimsize')!r}")
+    for key in ("elementspacing", "elementsize", "offset", "origin", "position", "centerofrotation"):
+        numbers(key, n, float)
+    for key in ("transformmatrix", "rotation", "orientation"):
+        numbers(key, n * n, float)
+    channels = numbers("elementnumberofchannels", 1, int) or [1]
+    if not 1 <= channels[0] <= 64:
+        raise VolumeFileError(f"{path}: corrupt MetaImage header: ElementNumberOfChannels = {channels[0]}")
+    itemsize = _MET_BYTES.get(fields.get("elementtype", "").upper())
+    if itemsize is None:
+        raise VolumeFileError(f"{path}: unsupported MetaImage ElementType {fields.get('elementtype')!r}")
+    need = int(np.prod(dims, dtype=object)) * channels[0] * itemsize
+    if fields["elementdatafile"].upper() == "LOCAL":
+        have = path.stat().st_size - data_offset
+        compressed = fields.get("compresseddata", "false").lower() == "true"
+        # zlib cannot compress better than about 1032:1, so compressed data bounds the voxel count too.
+        if (not compressed and have < need) or (compressed and need > 1100 * have + 4096):
+            raise VolumeFileError(f"{path}: MetaImage file is truncated or its header is corrupt: DimSize {dims} "
+                                  f"needs {need} bytes of voxel data, the file holds {have}")
+
+
 def _read_itk(path: Path):
     import SimpleITK as sitk
 
+    if _suffix(path) in (".mha", ".mhd"):
+        _check_metaimage_header(path)
     try:
         img = sitk.ReadImage(str(path))
     except RuntimeError as e:
-        msg = str(e).strip().splitlines()[-1] if str(e).strip() else "unreadable"
+        lines = [ln.strip() for ln in str(e).strip().splitlines() if ln.strip()]
+        msg = lines[-1][:200] if lines else "unreadable"
         raise VolumeFileError(f"{path}: not a readable image ({msg})") from None
+    except MemoryError:
+        raise VolumeFileError(f"{path}: the header announces an image too large for memory; is it corrupt?") from None
     return _sitk_to_array(img, str(path))
 
 

@@ -53,7 +53,7 @@ def read_json(path, kind: str = "file") -> dict:
     if not isinstance(data, dict):
         raise FormatError(f"{path}: a {kind} must be a JSON object")
     version = data.get("version")
-    if version != 1:
+    if version != 1 or isinstance(version, bool):  # JSON true == 1 in Python
         raise FormatError(f"{path}: unsupported or missing \"version\" ({version!r}); carmnav reads version 1")
     return data
 
