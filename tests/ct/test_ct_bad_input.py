@@ -93,6 +93,11 @@ def test_singular_affine(tmp_path):
     _raises(VolumeFileError, lambda: Volume(np.zeros((2, 2, 2)), np.full((4, 4), np.nan)), "NaN")
 
 
+def test_non_numeric_or_complex_voxels():
+    _raises(VolumeFileError, lambda: Volume(np.full((2, 2, 2), "a"), np.eye(4)), "voxel type")
+    _raises(VolumeFileError, lambda: Volume(np.zeros((2, 2, 2), complex), np.eye(4)), "voxel type")
+
+
 def test_unknown_format_and_empty_folder(tmp_path):
     p = tmp_path / "ct.txt"
     p.write_text("hello")

@@ -142,6 +142,16 @@ def test_dicom_file_path_reads_its_series(tmp_path):
     _check_same_content(vol, arr, a)
 
 
+def test_nifti_scaling_is_applied(tmp_path):
+    import nibabel as nib
+
+    raw = np.arange(24, dtype=np.int16).reshape(2, 3, 4)
+    img = nib.Nifti1Image(raw, np.eye(4))
+    img.header.set_slope_inter(2.0, -1024.0)
+    nib.save(img, str(tmp_path / "scaled.nii.gz"))
+    np.testing.assert_array_equal(load_volume(tmp_path / "scaled.nii.gz").hu, 2.0 * raw - 1024.0)
+
+
 def test_nifti_agrees_with_itk_reading_it(tmp_path):
     # Second, independent NIfTI reader: ITK's (LPS), converted by hand.
     arr, a = _array(), _affine("left")

@@ -148,6 +148,7 @@ def test_with_pose_and_magnification():
         dict(size_px=(10,)),
         dict(size_px=7),
         dict(size_px=(100000, 100000)),
+        dict(size_px=(10.5, 10)),
         dict(pixel_spacing_mm=(0.0, 1.0)),
         dict(pixel_spacing_mm=(1.0,)),
         dict(pixel_spacing_mm=0.5),
@@ -163,6 +164,10 @@ def test_bad_projector_rejected(kwargs):
     with pytest.raises(GeometryError) as err:
         Projector(**args)
     assert "\n" not in str(err.value)
+
+
+def test_integral_float_sizes_accepted():
+    assert Projector(1000.0, (512.0, 256.0), (0.3, 0.3)).size_px == (512, 256)  # as JSON may give them
 
 
 def test_bad_downsampling_factor():

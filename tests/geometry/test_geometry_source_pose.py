@@ -125,6 +125,7 @@ def test_near_vertical_down_beam_is_continuous():
         SourcePose(0, 0, 0, 0.1, 0.1, 0.1),  # cosines do not have unit norm
         SourcePose(np.nan, 0, 0, np.pi / 2, np.pi / 2, 0),
         SourcePose(0, 0, 0, np.pi / 2, np.pi / 2, 0, roll=np.inf),
+        SourcePose("a", 0, 0, np.pi / 2, np.pi / 2, 0),
     ],
 )
 def test_bad_pose_rejected(pose):

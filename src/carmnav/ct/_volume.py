@@ -49,6 +49,8 @@ class Volume:
             raise VolumeFileError(f"{self.name}: a CT volume must be 3D, got {hu.ndim}D data of shape {hu.shape}")
         if hu.size == 0 or min(hu.shape) < 1:
             raise VolumeFileError(f"{self.name}: the volume is empty (shape {hu.shape})")
+        if not (np.issubdtype(hu.dtype, np.number) or hu.dtype == bool) or np.iscomplexobj(hu):
+            raise VolumeFileError(f"{self.name}: voxel type {hu.dtype} is not a real number type")
         hu = hu.astype(np.float32, copy=False)
         if not np.all(np.isfinite(hu)):
             n_bad = int(np.count_nonzero(~np.isfinite(hu)))

@@ -61,8 +61,11 @@ class Projector:
             raise GeometryError(f"source-to-detector distance must be a positive number of mm, got {self.sdd_mm}")
         try:
             rows, cols = (int(s) for s in self.size_px)
+            integral = all(float(s) == int(s) for s in self.size_px)
         except (TypeError, ValueError, OverflowError):
             raise GeometryError(f"detector size must be (rows, cols), got {self.size_px}") from None
+        if not integral:
+            raise GeometryError(f"detector size must be whole numbers of pixels (rows, cols), got {self.size_px}")
         if rows < 1 or cols < 1:
             raise GeometryError(f"detector size must be at least 1x1 pixels, got {rows}x{cols}")
         if rows * cols > MAX_DETECTOR_PIXELS:

@@ -84,7 +84,10 @@ def beam_frame(direction, roll_rad: float = 0.0) -> np.ndarray:
 
 def transform_from_source_pose(pose: SourcePose) -> np.ndarray:
     """``tracker_from_source`` from a :class:`SourcePose`."""
-    vals = np.array([pose.x, pose.y, pose.z, pose.alpha, pose.beta, pose.gamma, pose.roll], dtype=float)
+    try:
+        vals = np.array([pose.x, pose.y, pose.z, pose.alpha, pose.beta, pose.gamma, pose.roll], dtype=float)
+    except (TypeError, ValueError):
+        raise GeometryError(f"source pose values must be numbers, got {pose}") from None
     if not np.all(np.isfinite(vals)):
         raise GeometryError(f"source pose contains NaN or infinite values: {vals.tolist()}")
     d = pose.direction
