@@ -46,12 +46,17 @@ def _marching(values: np.ndarray, level: float, ct_from_voxel: np.ndarray, step:
 
 
 def isosurface(volume: Volume, level_hu: float, step: int = 1) -> Mesh:
-    """Isosurface of ``volume`` at ``level_hu`` (e.g. 200 HU for bone, -300 HU for skin), CT frame."""
+    """Isosurface of ``volume`` at ``level_hu`` (e.g. 200 HU for bone, -300 HU for skin), CT frame.
+
+    Triangles wind counter-clockwise seen from outside (the brighter side is inside), so right-hand-rule face
+    normals point outward, for right- and left-handed affines alike. The volume is padded, so surfaces cut by
+    the volume's edge are closed there.
+    """
     return _marching(volume.hu, float(level_hu), volume.ct_from_voxel, step)
 
 
 def mask_surface(mask: np.ndarray, ct_from_voxel: np.ndarray, step: int = 1) -> Mesh:
-    """Surface of a boolean mask (level 0.5), CT frame."""
+    """Surface of a boolean mask (level 0.5), CT frame, wound as :func:`isosurface` (outward normals)."""
     return _marching(mask.astype(np.float32), 0.5, ct_from_voxel, step)
 
 
