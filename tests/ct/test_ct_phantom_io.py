@@ -32,10 +32,12 @@ def test_phantom_vertebrae_order_and_bone_surface(phantom_coarse):
     ph = phantom_coarse
     z = [roi(ph.labels, f"vertebrae_L{i}").centre_ct[2] for i in range(1, 6)]
     assert np.all(np.diff(z) < 0)  # L1 on top (+z superior), L5 lowest
-    mesh = isosurface(ph.volume, 200.0, step=2)
-    v = mesh.vertices[mesh.faces]
-    signed = np.sum(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2]))) / 6
-    bone_mm3 = np.count_nonzero(ph.volume.hu > 200) * np.prod(ph.volume.spacing)
-    assert signed == pytest.approx(bone_mm3, rel=0.15)  # positive: outward normals; size: the bone volume
+    voxel_mm3 = np.prod(ph.volume.spacing)
+    for level, rel in ((200.0, 0.15), (-300.0, 0.03)):  # bone, skin
+        mesh = isosurface(ph.volume, level, step=2)
+        v = mesh.vertices[mesh.faces]
+        signed = np.sum(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2]))) / 6
+        # Positive: outward normals; its size: the volume above the level.
+        assert signed == pytest.approx(np.count_nonzero(ph.volume.hu > level) * voxel_mm3, rel=rel), level
     mu = hu_to_mu(ph.volume.hu)
     assert mu.min() >= 0 and mu.max() < 0.2
