@@ -17,7 +17,7 @@ from scipy.optimize import least_squares
 
 from carmnav.errors import GeometryError, InputError
 from carmnav.kinematics import _kernels as K
-from carmnav.kinematics._profile import IS_ANGLE, JOINT_NAMES, Device, _check_q, load_device
+from carmnav.kinematics._profile import JOINT_NAMES, Device, _check_q, load_device
 
 __all__ = ["IKResult", "Solution", "Move", "ik_beam", "ik_pose", "REACH_TOL_MM", "REACH_TOL_RAD"]
 
@@ -95,26 +95,15 @@ def _current(device: Device, current) -> np.ndarray:
     if current is None:
         return device.home.copy()
     q = _check_q(current)
-    if not device.within_limits(q, tol=1e-6):
+    if np.any(q < device.lower - 1e-6) or np.any(q > device.upper + 1e-6):
         bad = [JOINT_NAMES[i] for i in np.flatnonzero((q < device.lower - 1e-6) | (q > device.upper + 1e-6))]
         raise InputError(f"current configuration is outside the joint limits of {device.name} ({', '.join(bad)})")
     return np.clip(q, device.lower, device.upper)
 
 
-def _scaled_distance(device, qs, cur):
-    rng = np.minimum(np.maximum(device.upper - device.lower, 1e-9), 1e6)
-    d = np.asarray(qs) - cur
-    d[..., IS_ANGLE] = np.angle(np.exp(1j * d[..., IS_ANGLE]))
-    return np.sqrt(np.sum((d / rng) ** 2, axis=-1))
-
-
 def _moves(q, cur) -> list[Move]:
-    out = []
-    for i in range(8):
-        delta = float(q[i] - cur[i])
-        if abs(delta) > 1e-9:
-            out.append(Move(JOINT_NAMES[i], float(cur[i]), float(q[i]), delta))
-    return out
+    ql, cl = q.tolist(), cur.tolist()
+    return [Move(JOINT_NAMES[i], cl[i], ql[i], ql[i] - cl[i]) for i in range(8) if abs(ql[i] - cl[i]) > 1e-9]
 
 
 def _errors(device, q, p, b, r_des):
@@ -165,11 +154,10 @@ def _roll_error(device, qs, r_des) -> np.ndarray:
 
 def _fixed(device, p, b, r_des, cur) -> IKResult:
     qs, pe, ae = K.beam_ik_fixed(p, b, cur[:3].copy(), device.params, device.lower, device.upper, float(cur[6]))
-    within = device.within_limits(qs) if len(qs) else np.zeros(0, bool)
     if r_des is not None and len(qs):
         ae = _roll_error(device, qs, r_des)
-    order = np.lexsort((_scaled_distance(device, qs, cur), ae > 1e-6, ~within)) if len(qs) else []
-    sols = [Solution(qs[i].copy(), bool(within[i]), float(pe[i]), float(ae[i])) for i in order]
+    within, order = K.rank_solutions(qs, ae, cur, device.lower, device.upper, 1e-6)
+    sols = [Solution(qs[i], bool(within[i]), float(pe[i]), float(ae[i])) for i in order]
     good = [s for s in sols if s.within_limits]
     if good:
         best = min(good, key=lambda s: (s.residual_rad > REACH_TOL_RAD, s.residual_rad))
@@ -200,7 +188,7 @@ def _decompose(r):
     return out
 
 
-def _mobile(device, p, b, r_des, cur, method, seed, keep_out, weights, n_phi=96, n_th3=12,
+def _mobile(device, p, b, r_des, cur, method, seed, keep_out, weights, n_phi=48, n_th3=6,
             clik_iterations=60, k_null=0.5) -> IKResult:
     w = np.array([1.0, 1.0, 1000.0, 1.0]) if weights is None else np.asarray(weights, dtype=float)
     ko = np.zeros((0, 4)) if keep_out is None else np.asarray(keep_out, dtype=float).reshape(-1, 4)
@@ -216,6 +204,12 @@ def _mobile(device, p, b, r_des, cur, method, seed, keep_out, weights, n_phi=96,
         sig = np.tile([1.0, -1.0], grid.size)
         free = True
     q, cost = K.mobile_search(p, b, phis, sig, free, device.params, device.lower, device.upper, cur, w, ko, n_th3)
+    if not np.isfinite(cost):  # nothing on the coarse grid: a fine one before calling the target unreachable
+        if free:
+            grid = np.concatenate([np.linspace(-np.pi, np.pi, 8 * n_phi, endpoint=False), [phi_cur]])
+            phis, sig = np.repeat(grid, 2), np.tile([1.0, -1.0], grid.size)
+        q, cost = K.mobile_search(p, b, phis, sig, free, device.params, device.lower, device.upper, cur, w, ko,
+                                  8 * n_th3)
     found = np.isfinite(cost)
     iterations = 0
     used = "search"

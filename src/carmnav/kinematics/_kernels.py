@@ -214,6 +214,19 @@ def swivel_polynomial(pc, bc, a2, a3, a4):
 
 
 @njit(cache=True)
+def swivel_quartic(pc, bc, a2, a4):
+    """With a3 = 0 the squared swivel equation is a homogeneous quartic in (cos t, sin t): ascending coefficients
+    (5,) of Q(T) = G / cos^4 t, T = tan t (each real root gives t and t + pi)."""
+    pa = np.array([pc[1] + a4 * bc[1], -(pc[0] + a4 * bc[0])])
+    px = np.array([bc[0], bc[1]])
+    py = np.array([bc[1], -bc[0]])
+    one = np.array([1.0, 0.0, 1.0])
+    t1 = _polymul(_polymul(pa, pa), one - _polymul(px, px))
+    t2 = _polymul(_polymul(py, py), a2 * a2 * one)
+    return t1 - t2
+
+
+@njit(cache=True)
 def _horner(c, n, x):
     y = c[n]
     for i in range(n - 1, -1, -1):
@@ -400,24 +413,55 @@ def beam_ik_fixed(p_base, b_base, q_base, prm, lower, upper, th7_free):
     bc[0] = c3 * b_base[0] + s3 * b_base[1]
     bc[1] = -s3 * b_base[0] + c3 * b_base[1]
     bc[2] = b_base[2]
-    coeffs = swivel_polynomial(pc, bc, a2, a3, a4)
-    roots = _real_roots(coeffs)
-    nc = roots.shape[0]
-    ts = np.empty(nc + 3)
-    for i in range(nc):
-        ts[i] = 2.0 * math.atan(roots[i])
-    # tau = infinity (t = pi) when the leading coefficient vanishes
+    if a3 == 0.0:
+        coeffs = swivel_quartic(pc, bc, a2, a4)
+        roots = _real_roots(coeffs)
+        ts = np.empty(2 * roots.shape[0] + 2)
+        nc = 0
+        for i in range(roots.shape[0]):
+            ts[nc] = math.atan(roots[i])
+            ts[nc + 1] = ts[nc] + math.pi
+            nc += 2
+        lead = coeffs[4]
+    else:
+        coeffs = swivel_polynomial(pc, bc, a2, a3, a4)
+        roots = _real_roots(coeffs)
+        nc = roots.shape[0]
+        ts = np.empty(nc + 2)
+        for i in range(nc):
+            ts[i] = 2.0 * math.atan(roots[i])
+        lead = coeffs[8]
+    # the root at infinity (t = pi for tau, t = +-pi/2 for T) when the leading coefficient vanishes
     scale = 0.0
     for x in coeffs:
         scale = max(scale, abs(x))
-    if abs(coeffs[8]) <= 1e-9 * scale:
-        ts[nc] = math.pi
-        nc += 1
-    cand = np.empty((4 * nc + 8, 5))
+    if abs(lead) <= 1e-9 * scale:
+        if a3 == 0.0:
+            ts[nc] = 0.5 * math.pi
+            ts[nc + 1] = -0.5 * math.pi
+            nc += 2
+        else:
+            ts[nc] = math.pi
+            nc += 1
+    cand = np.empty((2 * nc + 8, 5))
+    flen = 1.0 + abs(pc[0]) + abs(pc[1]) + abs(pc[2]) + a2 + abs(a3) + a4
     m = 0
     for i in range(nc):
+        t = ts[i]
+        c, s = math.cos(t), math.sin(t)
+        vx = c * bc[0] + s * bc[1]
+        vy = -s * bc[0] + c * bc[1]
+        a = -s * pc[0] + c * pc[1] + a4 * vy
+        rhs = vy * (a2 - a3 * vx)
+        c8a = math.sqrt(max(0.0, 1.0 - vx * vx))
         for sigma in (1.0, -1.0):
-            t = _polish(ts[i], sigma, pc, bc, a2, a3, a4)
+            f = a * sigma * c8a - rhs  # mm
+            if abs(f) > 1e-5 * flen:
+                continue  # this root of the squared equation belongs to the other orbital branch
+            if abs(f) > 1e-12 * flen:
+                t = _polish(ts[i], sigma, pc, bc, a2, a3, a4)
+            else:
+                t = ts[i]
             cand[m] = _finish(t, sigma, pc, bc, prm, 0.0, False)
             m += 1
     # orbital = +-90 deg: beam along the angular axis (horizontal beam); angular then follows from the position.
@@ -738,3 +782,26 @@ def clik(q0, p, b, r_des, full_pose, prm, lower, upper, k_null, max_iter, lam_ma
         dot = tf[0, 2] * b[0] + tf[1, 2] * b[1] + tf[2, 2] * b[2]
         eo = math.acos(min(1.0, max(-1.0, dot)))
     return q, it, ep, eo
+
+
+@njit(cache=True)
+def rank_solutions(qs, ae, cur, lower, upper, roll_tol):
+    """(within (M,) bool, order (M,)): solutions inside the limits first, then those meeting the orientation
+    (ae <= roll_tol), then by range-scaled distance to ``cur`` (angle differences wrapped)."""
+    m = qs.shape[0]
+    within = np.empty(m, dtype=np.bool_)
+    key = np.empty(m)
+    for i in range(m):
+        ok = True
+        dist = 0.0
+        for j in range(8):
+            if qs[i, j] < lower[j] - 1e-9 or qs[i, j] > upper[j] + 1e-9:
+                ok = False
+            d = qs[i, j] - cur[j]
+            if j == 2 or j == 4 or j == 6 or j == 7:
+                d = math.atan2(math.sin(d), math.cos(d))
+            r = min(max(upper[j] - lower[j], 1e-9), 1e6)
+            dist += (d / r) ** 2
+        within[i] = ok
+        key[i] = math.sqrt(dist) + (0.0 if ok else 1e6) + (0.0 if ae[i] <= roll_tol else 1e3)
+    return within, np.argsort(key)
