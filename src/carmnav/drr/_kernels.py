@@ -15,8 +15,9 @@ Three methods, one parallel kernel (:func:`cast_kernel`, 8x8 pixel tiles spread 
 
 - ``runs`` (the default "fast" method): the exact radiological path of the piecewise-constant volume, walked
   along the ray's dominant voxel axis m in runs of slices during which the ray stays in one voxel column of the
-  two other axes: each run is a contiguous sum when m is the contiguous axis of the array (hence the copies laid
-  out per ray axis), plus the two partial voxels at its ends. Precomputed occupied spans per column skip air.
+  two other axes. With m the contiguous axis of the array (hence the copies laid out per ray axis) each run is a
+  difference of the column's cumulative sums, O(1) per run: the cost grows with the number of column changes,
+  not with the number of slices.
 - ``joseph``: Joseph's slice stepping. Along the ray's dominant voxel axis m, one sample per slice (step one
   voxel), bilinear interpolation in the two other axes (coordinates clamped to the outer voxel centres, i.e. the
   volume is extended by its border values up to its box), each sample weighted by the mm length of the ray inside
@@ -279,77 +280,43 @@ def _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
 
 # --- kernels ----------------------------------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def _column_integral(flat, base, stm, ms, me, first, last):
-    """Integral over m in [ms, me] of the piecewise-constant column ``flat[base + j * stm]`` (voxel j covers
-    [j - 0.5, j + 0.5]), in voxel units along m. Only slices first..last can be nonzero (first > last: none)."""
-    if last < first:
-        return 0.0
-    ms = max(ms, first - 0.5)
-    me = min(me, last + 0.5)
-    if me <= ms:
-        return 0.0
-    js = int(math.floor(ms + 0.5))
-    je = int(math.floor(me + 0.5))
-    if js == je:
-        return (me - ms) * flat[base + js * stm]
-    total = (js + 0.5 - ms) * flat[base + js * stm] + (me - (je - 0.5)) * flat[base + je * stm]
-    acc0 = 0.0
-    acc1 = 0.0
-    acc2 = 0.0
-    acc3 = 0.0
-    j = js + 1
-    r = base + j * stm
-    while j + 3 < je:
-        acc0 += flat[r]
-        acc1 += flat[r + stm]
-        acc2 += flat[r + 2 * stm]
-        acc3 += flat[r + 3 * stm]
-        r += 4 * stm
-        j += 4
-    while j < je:
-        acc0 += flat[r]
-        r += stm
-        j += 1
-    return total + ((acc0 + acc1) + (acc2 + acc3))
+def _column_cumulative(prefix, base, m):
+    """Integral of a piecewise-constant column from the start of its array up to m (voxel units).
+
+    Voxel j covers [j - 0.5, j + 0.5] and ``prefix[base + j]`` is the sum of the voxels before j, so the integral
+    is the linear interpolation of ``prefix`` at ``m + 0.5``.
+    """
+    x = m + 0.5
+    j = int(x)  # x > 0 inside the padded box
+    q = prefix[base + j]
+    return q + (x - j) * (prefix[base + j + 1] - q)
 
 
 @njit(cache=True)
-def _runs_ray(flat, first, last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
+def _runs_ray(vol, prefix, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
     """Exact radiological path of one ray, walked along its dominant axis m in column runs.
 
-    Between two crossings of an a- or b-voxel boundary the ray stays in one voxel column (ia, ib) along m, whose
-    contribution is a contiguous sum when m is the contiguous axis (plus the partial voxels at the run's ends).
-    Same result as :func:`_siddon_ray`; occupied spans skip the empty parts of each column.
+    Between two crossings of an a- or b-voxel boundary the ray stays in one voxel column (ia, ib) along m; the
+    integral over that run is a difference of the column's cumulative sums (``prefix``, along the contiguous axis
+    2), so each run costs O(1) whatever its length. Rays whose dominant axis is not axis 2 use :func:`_siddon_ray`.
+    Same result as :func:`_siddon_ray` up to rounding.
     """
+    ax, ay, az = abs(dx), abs(dy), abs(dz)
+    if az < ax or az < ay:
+        return _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm)
     t0, t1 = _clip(sx, sy, sz, dx, dy, dz, n0, n1, n2)
     if t1 <= t0:
         return 0.0
-    st1 = n2 + 2 * PAD
-    st0 = (n1 + 2 * PAD) * st1
-    ax, ay, az = abs(dx), abs(dy), abs(dz)
-    if ax >= ay and ax >= az:
-        sm, dm, stm = sx, dx, st0
-        sa, da, na, sta = sy, dy, n1, st1
-        sb, db, nb, stb = sz, dz, n2, 1
-    elif ay >= az:
-        sm, dm, stm = sy, dy, st1
-        sa, da, na, sta = sx, dx, n0, st0
-        sb, db, nb, stb = sz, dz, n2, 1
-    else:
-        sm, dm, stm = sz, dz, 1
-        sa, da, na, sta = sx, dx, n0, st0
-        sb, db, nb, stb = sy, dy, n1, st1
-    skip = stm == 1
-    pa = sm + t0 * dm
-    pb = sm + t1 * dm
+    pa = sz + t0 * dz
+    pb = sz + t1 * dz
     m = min(pa, pb)
     m_end = max(pa, pb)
-    step_a = da / dm
-    step_b = db / dm
-    xa = sa + (m - sm) * step_a
-    xb = sb + (m - sm) * step_b
-    ia = min(max(int(math.floor(xa + 0.5)), PAD), na + PAD - 1)
-    ib = min(max(int(math.floor(xb + 0.5)), PAD), nb + PAD - 1)
+    step_a = dx / dz
+    step_b = dy / dz
+    xa = sx + (m - sz) * step_a
+    xb = sy + (m - sz) * step_b
+    ia = min(max(int(math.floor(xa + 0.5)), PAD), n0 + PAD - 1)
+    ib = min(max(int(math.floor(xb + 0.5)), PAD), n1 + PAD - 1)
     big = 1e300
     ma, dma, sga = big, big, 0
     mb, dmb, sgb = big, big, 0
@@ -361,29 +328,29 @@ def _runs_ray(flat, first, last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
         mb, dmb, sgb = m + (ib + 0.5 - xb) / step_b, 1.0 / step_b, 1
     elif step_b < -_EPS_DIR:
         mb, dmb, sgb = m + (ib - 0.5 - xb) / step_b, -1.0 / step_b, -1
+    flat = prefix.ravel()
+    st1 = prefix.shape[2]
+    st0 = prefix.shape[1] * st1
     acc = 0.0
-    nfirst = -(1 << 40)
-    nlast = 1 << 40
     while m < m_end:
         m_stop = min(ma, mb, m_end)
         if m_stop > m:
-            f = first[ia, ib] if skip else nfirst
-            lst = last[ia, ib] if skip else nlast
-            acc += _column_integral(flat, ia * sta + ib * stb, stm, m, m_stop, f, lst)
+            base = ia * st0 + ib * st1
+            acc += _column_cumulative(flat, base, m_stop) - _column_cumulative(flat, base, m)
             m = m_stop
         if m >= m_end:
             break
         if ma <= mb:
             ia += sga
             ma += dma
-            if ia < PAD or ia >= na + PAD:
+            if ia < PAD or ia >= n0 + PAD:
                 break
         else:
             ib += sgb
             mb += dmb
-            if ib < PAD or ib >= nb + PAD:
+            if ib < PAD or ib >= n1 + PAD:
                 break
-    return acc * length_mm / abs(dm)
+    return acc * length_mm / az
 
 
 METHOD_JOSEPH = 0
@@ -392,16 +359,18 @@ METHOD_SIDDON = 2
 
 
 @njit(parallel=True, fastmath=False, cache=True)
-def cast_kernel(method, vol, col_first, col_last, cell_first, cell_last, src, a0, a1, a2, geom, rows_inner, out):
+def cast_kernel(method, vol, prefix, cell_first, cell_last, src, a0, a1, a2, geom, rows_inner, out):
     """DRRs of a batch of poses.
 
     method : METHOD_JOSEPH (bilinear slice stepping), METHOD_RUNS (exact, column runs) or METHOD_SIDDON (exact,
         incremental Siddon; the oracle).
     vol : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD) float32 C-contiguous mu, 1/mm, padded by PAD voxels of edge values
         on every side (the volume's own voxel (i, j, k) is vol[i + PAD, j + PAD, k + PAD]).
-    col_first, col_last : (n0 + 2 PAD, n1 + 2 PAD) int64, per voxel column along axis 2 the first and last
-        (padded) index holding nonzero mu; cell_first, cell_last : the same over the 2x2 columns of a bilinear cell
-        (see ``_prepare.Layout``). Rays whose dominant axis is 2 skip the slices outside them (exact).
+    prefix : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD + 1) float64 cumulative sums of ``vol`` along axis 2
+        (``prefix[a, b, j] = vol[a, b, :j].sum()``), for METHOD_RUNS.
+    cell_first, cell_last : (n0 + 2 PAD, n1 + 2 PAD) int64, per bilinear cell (columns a..a+1 x b..b+1 along
+        axis 2) the first and last index holding nonzero mu (see ``_prepare.Layout``); Joseph rays whose dominant
+        axis is 2 skip the slices outside them (exact).
     src, a0, a1, a2 : (B, 3) float64, in the volume's own (unpadded) voxel coordinates.
     geom : (5,) float64 [cu, cv, col_spacing_mm, row_spacing_mm, sdd_mm]. rows_inner : bool, walk each 8x8 tile
         down its columns (else along its rows); the result is the same. out : (B, rows, cols) float32, filled.
@@ -432,7 +401,7 @@ def cast_kernel(method, vol, col_first, col_last, cell_first, cell_last, src, a0
                 dz = u * a0[b, 2] + v * a1[b, 2] + a2[b, 2]
                 length = _ray_length_mm(u, v, geom)
                 if method == METHOD_RUNS:
-                    val = _runs_ray(flat, col_first, col_last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)
+                    val = _runs_ray(vol, prefix, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)
                 elif method == METHOD_JOSEPH:
                     val = _joseph_ray(flat, cell_first, cell_last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)
                 else:

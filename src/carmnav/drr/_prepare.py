@@ -29,22 +29,30 @@ class Layout(NamedTuple):
     mu : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD) float32 with
         ``mu[PAD:-PAD, PAD:-PAD, PAD:-PAD] == volume.mu.transpose(perm)``.
     perm : the axis permutation; ``perm[2]`` is the contiguous axis.
-    col_first, col_last : (n0 + 2 PAD, n1 + 2 PAD) int64: for the voxel column (a, b) along the contiguous axis,
-        the first and last index with nonzero mu (first > last when all are zero). Rays running along the
-        contiguous axis skip the rest, which is exact.
-    cell_first, cell_last : the same over the bilinear cell (columns a..a+1 x b..b+1), for the Joseph method.
+    prefix : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD + 1) float64 cumulative sums along the contiguous axis,
+        ``prefix[a, b, j] = mu[a, b, :j].sum()`` (the "fast" method's column runs).
+    cell_first, cell_last : (n0 + 2 PAD, n1 + 2 PAD) int64: for the bilinear cell (a, b) (columns a..a+1 x
+        b..b+1 along the contiguous axis), the first and last index with nonzero mu (first > last when all are
+        zero). Joseph rays running along the contiguous axis skip the rest, which is exact.
     """
 
     mu: np.ndarray
     perm: tuple[int, int, int]
-    col_first: np.ndarray
-    col_last: np.ndarray
+    prefix: np.ndarray
     cell_first: np.ndarray
     cell_last: np.ndarray
 
 
+def _prefix_sums(arr: np.ndarray) -> np.ndarray:
+    """Cumulative sums along axis 2 with a leading 0: (n0, n1, n2 + 1) float64."""
+    out = np.zeros(arr.shape[:2] + (arr.shape[2] + 1,), dtype=np.float64)
+    np.cumsum(arr, axis=2, dtype=np.float64, out=out[:, :, 1:])
+    out.setflags(write=False)
+    return out
+
+
 def _occupied_spans(arr: np.ndarray):
-    """Per column (a, b) and per bilinear cell (a..a+1, b..b+1): first and last index along axis 2 with mu != 0."""
+    """Per bilinear cell (a..a+1, b..b+1): first and last index along axis 2 with mu != 0."""
     nz = arr != 0
     n2 = arr.shape[2]
     anyc = nz.any(axis=2)
@@ -60,7 +68,7 @@ def _occupied_spans(arr: np.ndarray):
     def c(x):
         return np.ascontiguousarray(x, dtype=np.int64)
 
-    return c(first_c), c(last_c), c(first), c(last)
+    return c(first), c(last)
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,7 +122,7 @@ class DRRVolume:
                 arr = np.pad(self.mu.transpose(perm), PAD, mode="edge")
                 arr = np.ascontiguousarray(arr, dtype=np.float32)
                 arr.setflags(write=False)
-                lay = Layout(arr, perm, *_occupied_spans(arr))
+                lay = Layout(arr, perm, _prefix_sums(arr), *_occupied_spans(arr))
                 self._cache[key] = lay
         return lay
 

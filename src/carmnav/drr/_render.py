@@ -113,10 +113,10 @@ def render(
         registration should prepare once). The preparation of a Volume is cached on it unless ``mask`` is an array.
     tracker_from_ct : (4, 4) rigid pose of the CT in the tracker frame, or a batch (B, 4, 4).
     projector : the imager, posed by ``projector.tracker_from_source``; pixel (u, v) is ``image[v, u]``.
-    method : "fast" (alias "runs": the exact radiological path walked along the dominant ray axis in contiguous
-        column runs, skipping air; the default), "joseph" (slice stepping with bilinear interpolation, one sample
-        per slice: the integral of the interpolated volume, smoother) or "exact" (alias "siddon": incremental
-        Siddon over all three axes, the test oracle, a few times slower).
+    method : "fast" (alias "runs": the exact radiological path walked along the dominant ray axis in voxel-column
+        runs, each summed in O(1) from cumulative sums; the default), "joseph" (slice stepping with bilinear
+        interpolation, one sample per slice: the integral of the interpolated volume, smoother) or "exact" (alias
+        "siddon": incremental Siddon over all three axes, the test oracle, a few times slower).
     level : pyramid level; level L renders ``projector.downsampled(2**L)`` through the volume pooled to level L.
     mask, labels, hu_threshold, hu_range, mu_water_per_mm : as :func:`prepare` (only with a Volume).
     contiguous_ray_axis : cast through a cached copy of mu laid out with the rays' dominant voxel axis contiguous
@@ -146,6 +146,6 @@ def render(
     lay = vol.layout(_dominant_axis(voxel_from_source) if contiguous_ray_axis else None)
     src, a0, a1, a2 = _permuted(lay.perm, src, a0, a1, a2)
     out = np.empty((len(poses), rows, cols), dtype=np.float32)
-    cast_kernel(METHODS[method], lay.mu, lay.col_first, lay.col_last, lay.cell_first, lay.cell_last,
+    cast_kernel(METHODS[method], lay.mu, lay.prefix, lay.cell_first, lay.cell_last,
                 src, a0, a1, a2, geom, _rows_inner(a0, a1), out)
     return out[0] if single else out
