@@ -188,7 +188,7 @@ def _decompose(r):
     return out
 
 
-def _mobile(device, p, b, r_des, cur, method, seed, keep_out, weights, n_phi=48, n_th3=6,
+def _mobile(device, p, b, r_des, cur, method, seed, keep_out, weights, n_phi=32, n_th3=4,
             clik_iterations=60, k_null=0.5) -> IKResult:
     w = np.array([1.0, 1.0, 1000.0, 1.0]) if weights is None else np.asarray(weights, dtype=float)
     ko = np.zeros((0, 4)) if keep_out is None else np.asarray(keep_out, dtype=float).reshape(-1, 4)
@@ -206,10 +206,10 @@ def _mobile(device, p, b, r_des, cur, method, seed, keep_out, weights, n_phi=48,
     q, cost = K.mobile_search(p, b, phis, sig, free, device.params, device.lower, device.upper, cur, w, ko, n_th3)
     if not np.isfinite(cost):  # nothing on the coarse grid: a fine one before calling the target unreachable
         if free:
-            grid = np.concatenate([np.linspace(-np.pi, np.pi, 8 * n_phi, endpoint=False), [phi_cur]])
+            grid = np.concatenate([np.linspace(-np.pi, np.pi, 12 * n_phi, endpoint=False), [phi_cur]])
             phis, sig = np.repeat(grid, 2), np.tile([1.0, -1.0], grid.size)
         q, cost = K.mobile_search(p, b, phis, sig, free, device.params, device.lower, device.upper, cur, w, ko,
-                                  8 * n_th3)
+                                  12 * n_th3)
     found = np.isfinite(cost)
     iterations = 0
     used = "search"

@@ -169,7 +169,7 @@ def jac_batch(qs, prm):
 @njit(cache=True)
 def wrap_into(x, lo, hi):
     """Angle x moved by multiples of 2 pi into [lo, hi] when possible, else into (-pi, pi]."""
-    y = math.atan2(math.sin(x), math.cos(x))
+    y = x - TWO_PI * math.floor((x + math.pi) / TWO_PI)
     if lo - 1e-12 <= y <= hi + 1e-12:
         return y
     for k in (1.0, -1.0, 2.0, -2.0):
@@ -529,7 +529,8 @@ def beam_ik_fixed(p_base, b_base, q_base, prm, lower, upper, th7_free):
 
 @njit(cache=True)
 def _angdiff(a, b):
-    return math.atan2(math.sin(a - b), math.cos(a - b))
+    d = a - b
+    return d - TWO_PI * math.floor((d + math.pi) / TWO_PI)
 
 
 @njit(cache=True)
@@ -635,7 +636,7 @@ def mobile_search(p, b, phis, sigmas, phi_free, prm, lower, upper, cur, w, keepo
     # pattern search on (phi, th3)
     step_phi = (2.0 * math.pi / max(phis.shape[0] // 2, 1)) if phi_free else 0.0
     step_th3 = max((hi5 - lo5) / max(n_th3, 1), 1e-3)
-    for _ in range(200):
+    for _ in range(120):
         improved = False
         for dphi, dth3 in ((step_phi, 0.0), (-step_phi, 0.0), (0.0, step_th3), (0.0, -step_th3)):
             if dphi == 0.0 and dth3 == 0.0:
@@ -652,7 +653,7 @@ def mobile_search(p, b, phis, sigmas, phi_free, prm, lower, upper, cur, w, keepo
         if not improved:
             step_phi *= 0.5
             step_th3 *= 0.5
-            if step_th3 < 1e-9 and step_phi < 1e-9:
+            if step_th3 < 1e-7 and step_phi < 1e-7:
                 break
     return best, best_cost
 
