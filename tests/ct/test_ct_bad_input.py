@@ -130,6 +130,18 @@ def test_single_dicom_slice(tmp_path):
     _raises(VolumeFileError, lambda: load_volume(folder), "single slice")
 
 
+def test_dicom_slice_of_another_size(tmp_path):
+    import shutil
+
+    from ct_helpers import write_dicom_series
+
+    a = np.diag([0.8, 0.9, 2.0, 1.0])
+    write_dicom_series(tmp_path / "good", np.zeros((6, 5, 4), np.int16), a)
+    write_dicom_series(tmp_path / "wide", np.zeros((9, 5, 4), np.int16), a)
+    shutil.copy(tmp_path / "wide" / "slice_002.dcm", tmp_path / "good" / "slice_002.dcm")
+    _raises(VolumeFileError, lambda: load_volume(tmp_path / "good"), "DICOM series could not be read", "size")
+
+
 def test_labels_bad_values_and_unknown_name(tmp_path):
     p = _nifti(tmp_path / "lab.nii.gz", np.full((4, 4, 4), 1.5, np.float32))
     _raises(VolumeFileError, lambda: load_labels(p, names={}), "integers")

@@ -47,6 +47,8 @@ def _header_length(fmt, data):
         return len(data)
     if "nii" in fmt:
         return 352
+    if fmt == ".dcm":
+        return len(data)
     if fmt == ".nrrd":
         return data.find(b"\n\n") + 2
     return data.find(b"LOCAL") + 6
@@ -124,3 +126,34 @@ def test_compressed_metaimage_still_reads(seeds, tmp_path):
     sitk.WriteImage(img, str(path), useCompression=True)
     assert b"CompressedData = True" in path.read_bytes()[:1000]
     np.testing.assert_array_equal(load_volume(path).hu, np.arange(120).reshape(4, 5, 6).transpose(2, 1, 0))
+
+
+@pytest.fixture(scope="module")
+def dicom_seed(tmp_path_factory):
+    from ct_helpers import write_dicom_series
+
+    d = tmp_path_factory.mktemp("dicom")
+    a = np.diag([0.8, 0.9, 2.0, 1.0])
+    write_dicom_series(d / "seed", np.random.default_rng(1).integers(-1000, 1000, (6, 5, 4)).astype(np.int16), a)
+    files = sorted((d / "seed").iterdir())
+    return d, [(f.name, f.read_bytes()) for f in files]
+
+
+@settings(max_examples=25, deadline=None, derandomize=True, database=None)
+@given(victim=st.integers(0, 3), ops=st.lists(mutation, min_size=1, max_size=3))
+def test_corrupt_dicom_slices_raise_input_errors(dicom_seed, victim, ops):
+    import shutil
+
+    d, files = dicom_seed
+    case = d / "case"
+    shutil.rmtree(case, ignore_errors=True)
+    case.mkdir()
+    for i, (name, data) in enumerate(files):
+        # DICOM headers are long; mutate the first 1200 bytes (preamble, meta and image attributes) mostly.
+        (case / name).write_bytes(_mutate(".dcm", data[:1200], ops) + data[1200:] if i == victim else data)
+    try:
+        vol = load_volume(case)
+    except InputError as e:
+        assert "\n" not in str(e)
+        return
+    assert vol.hu.ndim == 3 and np.all(np.isfinite(vol.hu))

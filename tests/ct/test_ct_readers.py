@@ -7,6 +7,7 @@ the LPS conversion for ITK formats done by hand, so the readers are checked agai
 import numpy as np
 import pytest
 import SimpleITK as sitk
+from ct_helpers import itk_image, write_dicom_series
 
 from carmnav.ct import RAS_FROM_LPS, LabelMap, Volume, load_labels, load_volume, save_labels, save_volume
 from carmnav.geometry import from_rotvec
@@ -15,7 +16,6 @@ SHAPE = (12, 10, 8)
 SPACING = np.array([0.8, 0.9, 2.0])
 BRIGHT = (3, 7, 5)
 SECOND = (9, 2, 1)
-LPS_FROM_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 
 def _array():
@@ -33,16 +33,6 @@ def _affine(handed):
     if handed == "left":
         a[:3, 0] *= -1
     return a
-
-
-def _itk_image(arr, ct_from_voxel):
-    lps = LPS_FROM_RAS @ ct_from_voxel
-    spacing = np.linalg.norm(lps[:3, :3], axis=0)
-    img = sitk.GetImageFromArray(np.ascontiguousarray(arr.transpose(2, 1, 0)))
-    img.SetSpacing(spacing.tolist())
-    img.SetDirection((lps[:3, :3] / spacing).ravel().tolist())
-    img.SetOrigin(lps[:3, 3].tolist())
-    return img
 
 
 def _write_nifti(path, arr, a, form="both"):
@@ -66,27 +56,6 @@ def _write_nrrd_ras(path, arr, a):
         "space origin: (" + ",".join(f"{x:.17g}" for x in a[:3, 3]) + ")\n\n"
     )
     path.write_bytes(header.encode() + np.asarray(arr, "<i2").tobytes(order="F"))
-
-
-def _write_dicom_series(folder, arr, a):
-    """One CT DICOM file per k slice with ImagePositionPatient / ImageOrientationPatient in LPS."""
-    folder.mkdir()
-    img = _itk_image(arr, a)
-    direction = np.array(img.GetDirection()).reshape(3, 3)
-    iop = "\\".join(f"{x:.10f}" for x in np.r_[direction[:, 0], direction[:, 1]])
-    writer = sitk.ImageFileWriter()
-    writer.KeepOriginalImageUIDOn()
-    series = "1.2.826.0.1.3680043.2.1125.1.42"
-    for k in range(arr.shape[2]):
-        sl = img[:, :, k]
-        for tag, value in [("0008|0060", "CT"), ("0020|000d", "1.2.826.0.1.3680043.2.1125.1.41"),
-                           ("0020|000e", series), ("0020|0013", str(k + 1)), ("0020|0037", iop),
-                           ("0020|0032", "\\".join(f"{x:.10f}" for x in img.TransformIndexToPhysicalPoint((0, 0, k)))),
-                           ("0018|0050", str(SPACING[2])), ("0008|0018", f"{series}.{k + 1}"),
-                           ("0028|1052", "0"), ("0028|1053", "1")]:
-            sl.SetMetaData(tag, value)
-        writer.SetFileName(str(folder / f"slice_{k:03d}.dcm"))
-        writer.Execute(sl)
 
 
 def _world_of(vol, ijk):
@@ -117,13 +86,13 @@ def test_every_reader_same_ct_position(tmp_path, fmt, handed):
         _write_nifti(path, arr, a, form=fmt.split("-")[1] if "-" in fmt else "both")
     elif fmt in ("mha", "nrrd"):
         path = tmp_path / f"ct.{fmt}"
-        sitk.WriteImage(_itk_image(arr, a), str(path))
+        sitk.WriteImage(itk_image(arr, a), str(path))
     elif fmt == "nrrd-ras":
         path = tmp_path / "ct.nrrd"
         _write_nrrd_ras(path, arr, a)
     else:
         path = tmp_path / "series"
-        _write_dicom_series(path, arr, a)
+        write_dicom_series(path, arr, a)
     vol = load_volume(path)
     assert vol.hu.dtype == np.float32
     if fmt == "dicom" and handed == "left":
@@ -137,7 +106,7 @@ def test_every_reader_same_ct_position(tmp_path, fmt, handed):
 
 def test_dicom_file_path_reads_its_series(tmp_path):
     arr, a = _array(), _affine("right")
-    _write_dicom_series(tmp_path / "series", arr, a)
+    write_dicom_series(tmp_path / "series", arr, a)
     vol = load_volume(tmp_path / "series" / "slice_003.dcm")
     _check_same_content(vol, arr, a)
 

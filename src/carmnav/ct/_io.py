@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import gzip
 import os
+import re
 import tempfile
 import zlib
 from pathlib import Path
@@ -63,6 +64,17 @@ def _read_array(path) -> tuple[np.ndarray, np.ndarray]:
 def _one_line(exc: BaseException) -> str:
     """``Type: message`` of an exception on one line (library messages often span several)."""
     return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]
+
+
+def _itk_message(exc: BaseException) -> str:
+    """The useful part of an ITK exception on one line (without the source file, line and object address)."""
+    text = " ".join(str(exc).split())
+    m = re.search(r"(?:ITK ERROR|itk::ERROR):\s*(?:\w+\(0x[0-9a-fA-F]+\):\s*)?", text)
+    if m:
+        text = text[m.end():]
+    if "[nrrd]" in text:  # NrrdIO stacks its messages; the last one names the problem
+        text = "[nrrd]" + text.rsplit("[nrrd]", 1)[1]
+    return text.strip()[:200] or "unreadable"
 
 
 def _nifti_class(raw: bytes):
@@ -221,9 +233,7 @@ def _read_itk(path: Path):
     try:
         img = sitk.ReadImage(str(path))
     except RuntimeError as e:
-        lines = [ln.strip() for ln in str(e).strip().splitlines() if ln.strip()]
-        msg = lines[-1][:200] if lines else "unreadable"
-        raise VolumeFileError(f"{path}: not a readable image ({msg})") from None
+        raise VolumeFileError(f"{path}: not a readable image ({_itk_message(e)})") from None
     except MemoryError:
         raise VolumeFileError(f"{path}: the header announces an image too large for memory; is it corrupt?") from None
     return _sitk_to_array(img, str(path))
@@ -246,7 +256,7 @@ def _read_dicom_series(folder: Path):
     try:
         img = reader.Execute()
     except RuntimeError as e:
-        raise VolumeFileError(f"{folder}: DICOM series could not be read ({str(e).strip()[:200]})") from None
+        raise VolumeFileError(f"{folder}: DICOM series could not be read ({_itk_message(e)})") from None
     if img.GetDimension() == 3 and img.GetSize()[2] < 2:
         raise VolumeFileError(f"{folder}: the DICOM series has a single slice; a CT volume needs several")
     return _sitk_to_array(img, str(folder))
