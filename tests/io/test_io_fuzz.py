@@ -108,7 +108,7 @@ def test_arbitrary_xray_fields(files, value, key):
 def test_arbitrary_json_text(files, text):
     d = files[0]
     p = d / "any.json"
-    p.write_text(text)
+    p.write_bytes(text.encode("utf-8", "surrogatepass"))  # lone surrogates give invalid UTF-8, to be rejected
     data = _expect_input_error_or_result(lambda: read_json(p))
     if data is not None:
         assert isinstance(data, dict) and data["version"] == 1
