@@ -107,6 +107,7 @@ def main():
     jac_ours = _median_time(dev.jacobian, [(q,) for q in qs], repeat=20)
     ws = dev.workspace()
     fk_ws = _median_time(ws.fk, [(q,) for q in qs], repeat=20)
+    jac_ws = _median_time(ws.jacobian, [(q,) for q in qs], repeat=20)
     big = random_configuration(dev, 1, n=100_000)
     dev.fk(big[:10])
     t0 = time.perf_counter()
@@ -114,8 +115,10 @@ def main():
     batch = time.perf_counter() - t0
     rows.append(("FK single (Device.fk)", fk_ours, None, f"first call {first * 1e3:.1f} ms"))
     rows.append(("FK single (Workspace.fk, no alloc)", fk_ws, None, ""))
-    rows.append(("Jacobian single", jac_ours, None, ""))
+    rows.append(("Jacobian single (Device.jacobian)", jac_ours, None, ""))
+    rows.append(("Jacobian single (Workspace.jacobian, no alloc)", jac_ws, None, ""))
     rows.append(("FK batch 1e5", batch, None, "whole batch"))
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     try:
         pin, m, d, fid = pin_model(dev)
 
@@ -137,7 +140,7 @@ def main():
         t0 = time.perf_counter()
         for q in bq:
             pin_fk(q)
-        rows[3] = rows[3][:2] + (time.perf_counter() - t0, "whole batch (pin: loop)")
+        rows[4] = rows[4][:2] + (time.perf_counter() - t0, "whole batch (pin: loop)")
     except ImportError as e:
         print(f"# pinocchio not available ({e})")
 
@@ -205,6 +208,7 @@ def main():
     except ImportError as e:
         print(f"# roboticstoolbox not available ({e})")
 
+    print(f"# load average at the end: {os.getloadavg()[0]:.1f} (started at {load:.1f})")
     print("\n| operation | carmnav | peer | notes |")
     print("| --- | --- | --- | --- |")
     for name, ours, theirs, note in rows:

@@ -26,7 +26,7 @@ REACH_TOL_RAD = 1e-8
 _ORIENT_LENGTH_MM = 1000.0  # weight of orientation residuals (rad -> mm) in least squares and CLIK
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Solution:
     """One IK branch: joint readings q (8,), whether inside limits, and its target residuals (mm, rad)."""
 
@@ -36,7 +36,7 @@ class Solution:
     residual_rad: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Move:
     """One joint to move: name, from and to (mm or rad), delta = to - from."""
 
@@ -46,7 +46,7 @@ class Move:
     delta: float
 
 
-@dataclass
+@dataclass(slots=True)
 class IKResult:
     """Result of an IK call.
 
@@ -160,7 +160,7 @@ def _fixed(device, p, b, r_des, cur) -> IKResult:
     sols = [Solution(qs[i], bool(within[i]), float(pe[i]), float(ae[i])) for i in order]
     good = [s for s in sols if s.within_limits]
     if good:
-        best = min(good, key=lambda s: (s.residual_rad > REACH_TOL_RAD, s.residual_rad))
+        best = good[0] if r_des is None else min(good, key=lambda s: (s.residual_rad > 1e-6, s.residual_rad))
         q = best.q
         ep, ea = best.residual_mm, best.residual_rad
     else:
@@ -264,6 +264,16 @@ def ik_beam(device, source_position_base, beam_direction_base, *, base: str = "f
     keep_out : (K, 4) rectangles [x_min, x_max, y_min, y_max] (mm, base frame) the base origin must avoid.
     weights : [w_limits, w_base, base_length_mm, w_yaw] of the mobile cost (default [1, 1, 1000, 1]).
     """
+    device = load_device(device)
+    p = np.asarray(source_position_base, dtype=np.float64)
+    b = np.asarray(beam_direction_base, dtype=np.float64)
+    cur = device.home if current is None else np.asarray(current, dtype=np.float64)
+    if p.shape == (3,) and b.shape == (3,) and cur.shape == (8,):
+        code, bn = K.check_inputs(p, b, cur, device.lower, device.upper)
+        if code == 0:  # fast path: all inputs valid
+            if base == "fixed" and method in ("default", "clik") and seed in ("default", "current"):
+                return _fixed(device, p, bn, None, cur.copy())
+            return _dispatch(device, p, bn, None, base, cur, method, seed, keep_out, weights)
     p = _check_point(source_position_base)
     b = _check_direction(beam_direction_base)
     return _dispatch(device, p, b, None, base, current, method, seed, keep_out, weights)

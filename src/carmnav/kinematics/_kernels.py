@@ -806,3 +806,24 @@ def rank_solutions(qs, ae, cur, lower, upper, roll_tol):
         within[i] = ok
         key[i] = math.sqrt(dist) + (0.0 if ok else 1e6) + (0.0 if ae[i] <= roll_tol else 1e3)
     return within, np.argsort(key)
+
+
+@njit(cache=True)
+def check_inputs(p, b, cur, lower, upper):
+    """Validation of an IK call in one pass: returns (code, unit beam). code 0 ok, 1 position not finite,
+    2 beam zero or not finite, 3 current not finite, 4 current outside the limits (tolerance 1e-6)."""
+    bn = np.empty(3)
+    for i in range(3):
+        if not math.isfinite(p[i]):
+            return 1, bn
+    nb = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
+    if not math.isfinite(nb) or nb < 1e-9:
+        return 2, bn
+    for i in range(3):
+        bn[i] = b[i] / nb
+    for i in range(8):
+        if not math.isfinite(cur[i]):
+            return 3, bn
+        if cur[i] < lower[i] - 1e-6 or cur[i] > upper[i] + 1e-6:
+            return 4, bn
+    return 0, bn
