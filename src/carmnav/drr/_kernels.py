@@ -331,25 +331,29 @@ def _runs_ray(vol, prefix, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
     flat = prefix.ravel()
     st1 = prefix.shape[2]
     st0 = prefix.shape[1] * st1
+    base = ia * st0 + ib * st1
+    dbase_a = sga * st0
     acc = 0.0
     while m < m_end:
-        m_stop = min(ma, mb, m_end)
-        if m_stop > m:
-            base = ia * st0 + ib * st1
-            acc += _column_cumulative(flat, base, m_stop) - _column_cumulative(flat, base, m)
-            m = m_stop
-        if m >= m_end:
-            break
-        if ma <= mb:
+        lim = min(mb, m_end)
+        while ma < lim:  # the frequent crossings of the a-axis, in a tight loop
+            acc += _column_cumulative(flat, base, ma) - _column_cumulative(flat, base, m)
+            m = ma
             ia += sga
+            base += dbase_a
             ma += dma
             if ia < PAD or ia >= n0 + PAD:
-                break
-        else:
-            ib += sgb
-            mb += dmb
-            if ib < PAD or ib >= n1 + PAD:
-                break
+                return acc * length_mm / az
+        if lim > m:
+            acc += _column_cumulative(flat, base, lim) - _column_cumulative(flat, base, m)
+            m = lim
+        if m >= m_end:
+            break
+        ib += sgb
+        base += sgb * st1
+        mb += dmb
+        if ib < PAD or ib >= n1 + PAD:
+            break
     return acc * length_mm / az
 
 

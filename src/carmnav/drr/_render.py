@@ -6,6 +6,7 @@ tracker_from_source``), then cast by a compiled kernel (``carmnav.drr._kernels``
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from carmnav.ct import MU_WATER_PER_MM, Volume
@@ -16,6 +17,7 @@ from carmnav.geometry import MAX_DETECTOR_PIXELS, Projector, check_rigid
 
 __all__ = ["render", "METHODS", "ray_parameters"]
 
+PARALLEL_CHUNK_TILES = 4
 METHODS = {"fast": METHOD_RUNS, "runs": METHOD_RUNS, "joseph": METHOD_JOSEPH, "exact": METHOD_SIDDON,
            "siddon": METHOD_SIDDON}
 
@@ -146,6 +148,10 @@ def render(
     lay = vol.layout(_dominant_axis(voxel_from_source) if contiguous_ray_axis else None)
     src, a0, a1, a2 = _permuted(lay.perm, src, a0, a1, a2)
     out = np.empty((len(poses), rows, cols), dtype=np.float32)
-    cast_kernel(METHODS[method], lay.mu, lay.prefix, lay.cell_first, lay.cell_last,
-                src, a0, a1, a2, geom, _rows_inner(a0, a1), out)
+    old_chunk = numba.set_parallel_chunksize(PARALLEL_CHUNK_TILES)  # dynamic scheduling: tiles differ in cost
+    try:
+        cast_kernel(METHODS[method], lay.mu, lay.prefix, lay.cell_first, lay.cell_last,
+                    src, a0, a1, a2, geom, _rows_inner(a0, a1), out)
+    finally:
+        numba.set_parallel_chunksize(old_chunk)
     return out[0] if single else out
