@@ -56,3 +56,15 @@ def test_vertebrae_in_anatomical_order(chest):
     assert np.all(np.diff(z) > 0), f"vertebrae not ordered inferior to superior along +z (S): {z}"
     gaps = np.linalg.norm(np.diff([r.centre_ct for r in rois], axis=0), axis=1)
     assert np.all((gaps > 15) & (gaps < 45)), f"implausible distance between adjacent vertebrae: {gaps}"
+
+
+def test_l1_position_agrees_with_itk_reading(chest):
+    # Independent reader: ITK (LPS) on the same label file; the L1 centroid must be the same CT point.
+    import SimpleITK as sitk
+
+    _, labels = chest
+    img = sitk.ReadImage(str(DATA / "labels.nii.gz"))
+    arr = sitk.GetArrayViewFromImage(img)  # (k, j, i)
+    kji = np.argwhere(arr == labels.id_of("vertebrae_L1")).mean(axis=0)
+    p_lps = np.array(img.TransformContinuousIndexToPhysicalPoint(kji[::-1].tolist()))
+    np.testing.assert_allclose(p_lps * [-1, -1, 1], roi(labels, "vertebrae_L1").centre_ct, atol=1e-3)
