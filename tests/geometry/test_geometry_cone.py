@@ -11,13 +11,15 @@ SDD = 100.0
 POSE = from_rotvec([0.3, -0.5, 0.9], [10.0, -20.0, 30.0])
 # Off-centre principal point: an asymmetric pyramid.
 PROJ = Projector(SDD, (40, 60), (1.0, 1.0), principal_point_px=(25.0, 15.0), tracker_from_source=POSE)
+# Principal point off the detector: the central beam misses the pyramid (the detector is shifted sideways).
+OFF_AXIS = Projector(SDD, (40, 60), (1.0, 1.0), principal_point_px=(-30.0, 15.0), tracker_from_source=POSE)
 
 
-def _surface_samples(shape, t_max=3.0, nt=600, ns=1200):
+def _surface_samples(shape, t_max=3.0, nt=600, ns=1200, proj=PROJ):
     """Points on the cone's lateral surface (source frame) and the half-diagonal of a sampling cell, mm."""
     t = np.linspace(0.0, t_max, nt)
     if shape == "rectangular":
-        x0, x1, y0, y1 = PROJ.detector_extent_mm
+        x0, x1, y0, y1 = proj.detector_extent_mm
         outline = []
         for (xa, ya), (xb, yb) in [((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)), ((x1, y1), (x0, y1)),
                                    ((x0, y1), (x0, y0))]:
@@ -35,40 +37,43 @@ def _surface_samples(shape, t_max=3.0, nt=600, ns=1200):
     return pts, 0.5 * np.hypot(d_gen, d_across)
 
 
-def _cone(shape):
-    return XRayCone.from_projector(PROJ, shape=shape, radius_mm=20.0 if shape == "circular" else None)
+def _cone(shape, proj=PROJ):
+    return XRayCone.from_projector(proj, shape=shape, radius_mm=20.0 if shape == "circular" else None)
 
 
-def _inside_by_projection(shape, p_src):
+def _inside_by_projection(shape, p_src, proj=PROJ):
     """Independent inside test: in front of the apex, and the ray hits the detector outline's interior."""
     z = p_src[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         x = p_src[:, 0] * SDD / z
         y = p_src[:, 1] * SDD / z
     if shape == "rectangular":
-        x0, x1, y0, y1 = PROJ.detector_extent_mm
+        x0, x1, y0, y1 = proj.detector_extent_mm
         inside = (x > x0) & (x < x1) & (y > y0) & (y < y1)
     else:
         inside = x**2 + y**2 < 20.0**2
     return (z > 0) & inside
 
 
-@pytest.mark.parametrize("shape", ["rectangular", "circular"])
-def test_signed_distance_matches_brute_force(shape):
+@pytest.mark.parametrize("shape, proj", [("rectangular", PROJ), ("circular", PROJ), ("rectangular", OFF_AXIS)],
+                         ids=["rectangular", "circular", "off-axis"])
+def test_signed_distance_matches_brute_force(shape, proj):
     rng = np.random.default_rng(0)
-    cone = _cone(shape)
-    surf, err = _surface_samples(shape)
+    cone = _cone(shape, proj)
+    surf, err = _surface_samples(shape, proj=proj)
     tree = cKDTree(surf)
     # Points all around the apex (both sides), within 150 mm, so the nearest surface point is sampled.
     p_src = rng.normal(size=(300, 3))
     p_src *= rng.uniform(1, 150, size=(300, 1)) / np.linalg.norm(p_src, axis=1, keepdims=True)
     z = rng.uniform(5, 140, 100)
-    p_src[:100] = np.c_[rng.uniform(-0.35, 0.35, (100, 2)) * z[:, None], z]  # many in front, near the beam
+    # Many in front, through the detector.
+    centre = np.mean(np.reshape(proj.detector_extent_mm, (2, 2)), axis=1) / SDD
+    p_src[:100] = np.c_[(centre + rng.uniform(-0.35, 0.35, (100, 2))) * z[:, None], z]
     sd = cone.signed_distance(apply(POSE, p_src))
     brute, _ = tree.query(p_src)
     assert np.all(brute >= np.abs(sd) - 1e-9), "signed distance is larger than the distance to a surface point"
     assert np.all(brute - np.abs(sd) <= err + 1e-9), f"max excess {np.max(brute - np.abs(sd)):.3f} > {err:.3f}"
-    inside = _inside_by_projection(shape, p_src)
+    inside = _inside_by_projection(shape, p_src, proj)
     np.testing.assert_array_equal(sd < 0, inside)
     np.testing.assert_array_equal(cone.contains(apply(POSE, p_src)), inside)
     assert 10 < inside.sum() < 290  # both kinds present
