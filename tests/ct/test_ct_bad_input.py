@@ -93,6 +93,14 @@ def test_singular_affine(tmp_path):
     _raises(VolumeFileError, lambda: Volume(np.zeros((2, 2, 2)), np.full((4, 4), np.nan)), "NaN")
 
 
+def test_save_refuses_values_that_would_wrap(tmp_path):
+    vol = Volume(np.full((2, 2, 2), 40000.0, np.float32), np.eye(4))
+    _raises(VolumeFileError, lambda: save_volume(vol, tmp_path / "big.nii.gz"), "int16", "float32")
+    assert not list(tmp_path.iterdir())  # nothing written
+    back = load_volume(save_volume(vol, tmp_path / "big.nii.gz", dtype=np.float32))
+    np.testing.assert_array_equal(back.hu, 40000.0)
+
+
 def test_non_numeric_or_complex_voxels():
     _raises(VolumeFileError, lambda: Volume(np.full((2, 2, 2), "a"), np.eye(4)), "voxel type")
     _raises(VolumeFileError, lambda: Volume(np.zeros((2, 2, 2), complex), np.eye(4)), "voxel type")

@@ -360,9 +360,22 @@ def _save_array(arr, affine, path, dtype):
 
 
 def save_volume(volume: Volume, path, dtype=np.int16) -> Path:
-    """Write a volume (HU, default int16) to NIfTI, NRRD or MetaImage, atomically."""
-    return _save_array(np.round(volume.hu) if np.issubdtype(dtype, np.integer) else volume.hu, volume.ct_from_voxel,
-                       path, dtype)
+    """Write a volume (HU, default int16, rounded) to NIfTI, NRRD or MetaImage, atomically.
+
+    Raises :class:`~carmnav.errors.VolumeFileError` when the values do not fit an integer ``dtype`` (they
+    would wrap around, e.g. 40000 HU to -25536); save those with ``dtype=np.float32``.
+    """
+    hu = volume.hu
+    if np.issubdtype(dtype, np.integer):
+        hu = np.round(hu)
+        info = np.iinfo(dtype)
+        lo, hi = float(hu.min()), float(hu.max())
+        if lo < info.min or hi > info.max:
+            raise VolumeFileError(
+                f"{path}: volume values span [{lo:.0f}, {hi:.0f}], outside the {np.dtype(dtype).name} range "
+                f"[{info.min}, {info.max}]; save with dtype=np.float32"
+            )
+    return _save_array(hu, volume.ct_from_voxel, path, dtype)
 
 
 def save_labels(label_map: LabelMap, path) -> Path:
