@@ -122,6 +122,9 @@ def test_read_ply_bad_files(tmp_path):
         "truncated": data[: len(data) // 2],
         "ascii": data.replace(b"binary_little_endian", b"ascii", 1),
         "count": data.replace(b"element vertex", b"element vertex x", 1),
+        "format": data.replace(b"binary_little_endian", b"binary_middle_endian", 1),
+        "no-xyz": data.replace(b"property float y", b"property float w", 1),
+        "index": data[:-4] + np.array([10**6], "<i4").tobytes(),
     }
     for label, content in cases.items():
         p = tmp_path / f"{label}.ply"
@@ -130,3 +133,60 @@ def test_read_ply_bad_files(tmp_path):
         with pytest.raises(InputError) as err:
             read_ply(p)
         assert "\n" not in str(err.value), label
+
+
+def _cube():
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    quads = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [2, 3, 7, 6], [1, 2, 6, 5], [0, 4, 7, 3]])
+    return v * 10.0, quads
+
+
+def test_read_ascii_ply_with_quads(tmp_path):
+    v, quads = _cube()
+    lines = ["ply", "format ascii 1.0", "comment made by another tool", f"element vertex {len(v)}",
+             "property float x", "property float y", "property float z", "property float nx", "property float ny",
+             "property float nz", f"element face {len(quads)}", "property list uchar int vertex_indices",
+             "element edge 1", "property int vertex1", "property int vertex2", "end_header"]
+    lines += [" ".join(f"{x:g}" for x in (*p, 0, 0, 1)) for p in v]
+    lines += ["4 " + " ".join(map(str, q)) for q in quads]
+    lines += ["0 1"]
+    (tmp_path / "cube.ply").write_text("\n".join(lines) + "\n")
+    mesh = read_ply(tmp_path / "cube.ply")
+    np.testing.assert_allclose(mesh.vertices, v)
+    assert mesh.faces.shape == (12, 3) and mesh.colors is None and mesh.frame == "ct"
+    _check_closed(mesh)
+    assert _signed_volume(mesh) == pytest.approx(1000.0)  # fans keep the quads' outward winding
+
+
+def test_read_big_endian_double_ply_with_normals_and_colours(tmp_path):
+    v, quads = _cube()
+    tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    header = ["ply", "format binary_big_endian 1.0", f"element vertex {len(v)}", "property double x",
+              "property double y", "property double z", "property float nx", "property float ny", "property float nz",
+              "property uchar red", "property uchar green", "property uchar blue", f"element face {len(tris)}",
+              "property list uchar uint vertex_indices", "end_header"]
+    vdt = np.dtype([("x", ">f8"), ("y", ">f8"), ("z", ">f8"), ("nx", ">f4"), ("ny", ">f4"), ("nz", ">f4"),
+                    ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    rec = np.zeros(len(v), vdt)
+    rec["x"], rec["y"], rec["z"] = v.T
+    rec["red"] = np.arange(8) * 30
+    frec = np.zeros(len(tris), [("n", "u1"), ("i", ">u4", (3,))])
+    frec["n"], frec["i"] = 3, tris
+    (tmp_path / "c.ply").write_bytes(("\n".join(header) + "\n").encode() + rec.tobytes() + frec.tobytes())
+    mesh = read_ply(tmp_path / "c.ply")
+    np.testing.assert_array_equal(mesh.vertices, v)
+    np.testing.assert_array_equal(mesh.faces, tris)
+    np.testing.assert_array_equal(mesh.colors[:, 0], np.arange(8) * 30)
+    # Mixed polygon sizes in binary take the record-by-record path.
+    frec2 = np.zeros(1, [("n", "u1"), ("i", ">u4", (4,))])
+    frec2["n"], frec2["i"] = 4, quads[0]
+    header2 = [h if not h.startswith("element face") else "element face 1" for h in header]
+    (tmp_path / "q.ply").write_bytes(("\n".join(header2) + "\n").encode() + rec.tobytes() + frec2.tobytes())
+    np.testing.assert_array_equal(read_ply(tmp_path / "q.ply").faces, [[0, 3, 2], [0, 2, 1]])
+
+
+def test_mirroring_transform_keeps_faces_outward():
+    vol, _ = _sphere_volume("right")
+    mesh = isosurface(vol, 200.0, step=2)
+    mirrored = mesh.transformed(np.diag([-1.0, 1.0, 1.0, 1.0]), "mirror")
+    assert _signed_volume(mirrored) == pytest.approx(_signed_volume(mesh))
