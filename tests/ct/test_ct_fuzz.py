@@ -157,3 +157,34 @@ def test_corrupt_dicom_slices_raise_input_errors(dicom_seed, victim, ops):
         assert "\n" not in str(e)
         return
     assert vol.hu.ndim == 3 and np.all(np.isfinite(vol.hu))
+
+
+@pytest.fixture(scope="module")
+def ply_seeds(tmp_path_factory):
+    from carmnav.ct import Mesh, write_ply
+
+    d = tmp_path_factory.mktemp("ply")
+    v = np.random.default_rng(2).normal(size=(6, 3))
+    mesh = Mesh(v, np.array([[0, 1, 2], [2, 3, 4], [4, 5, 0]]), np.full((6, 3), 7, np.uint8))
+    write_ply(mesh, d / "seed.ply")
+    ascii_ply = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+                 "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
+    return d, {"binary": (d / "seed.ply").read_bytes(), "ascii": ascii_ply.encode()}
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
+@given(kind=st.sampled_from(["binary", "ascii"]), ops=st.lists(mutation, min_size=1, max_size=4))
+def test_corrupt_ply_files_raise_input_errors(ply_seeds, kind, ops):
+    from carmnav.ct import read_ply
+
+    d, seeds = ply_seeds
+    data = seeds[kind]
+    path = d / "fuzz.ply"
+    path.write_bytes(_mutate(".dcm", data, ops))  # whole-file positions
+    try:
+        mesh = read_ply(path)
+    except InputError as e:
+        assert "\n" not in str(e)
+        return
+    assert mesh.vertices.shape[1] == 3 and np.all(np.isfinite(mesh.vertices))
+    assert mesh.faces.size == 0 or (mesh.faces.min() >= 0 and mesh.faces.max() < len(mesh.vertices))
