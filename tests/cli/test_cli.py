@@ -54,6 +54,13 @@ def test_demo_quick(tmp_path):
     results = json.loads((tmp_path / "d" / "results.json").read_text())
     assert results["version"] == 1
     assert results["stages"]["phantom"]["n_markers"] == 11
+    kin = results["stages"]["kinematics"]
+    assert kin["workspace"]["mobile_base"] >= kin["workspace"]["fixed_base"]
+    assert all(640 < a < 670 for a in kin["orbital_fit"]["semi_axes_mm"])
+    plans = results["stages"]["planning"]
+    assert plans["optimal"]["cost"] <= plans["paper"]["cost"] + 1e-9
+    assert min(plans[m]["hand_clearance_mm"] for m in ("paper", "optimal")) >= 20 - 1e-6
+    assert (tmp_path / "d" / "planning" / "plan.json").exists()
 
 
 def test_plan_cli_end_to_end(tmp_path):
