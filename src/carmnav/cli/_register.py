@@ -1,0 +1,70 @@
+"""``carmnav register CT XRAY.json [XRAY2.json ...]``: the CT's pose in the tracker frame from X-rays.
+
+Exit codes: 0 converged; 1 the registration ran but did not converge (result.json is still written, with
+``"converged": false`` and the reason); 2 bad input.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("register")
+    def register_cmd(
+        ct: Path = typer.Argument(..., help="CT volume (NIfTI, NRRD/MHA or a DICOM folder)."),
+        xrays: list[Path] = typer.Argument(..., help="X-ray JSON files (image + geometry, docs/conventions.md); "
+                                           "two or more register jointly (biplane)."),
+        init: Path = typer.Option(None, "--init", help="Initial tracker_from_ct transform file (default identity)."),
+        out: Path = typer.Option(Path("registration.json"), "--out", help="Result file (a transform file with "
+                                 "registration details); overlay PNGs are written beside it."),
+        labels: Path = typer.Option(None, "--labels", help="Label map (NIfTI) for --roi / --only."),
+        roi_name: str = typer.Option(None, "--roi", help="Target label (e.g. vertebrae_L1): rotation centre and "
+                                     "detector crop. Needs --labels."),
+        only: bool = typer.Option(False, "--only", help="Render only the --roi structure (register one vertebra)."),
+        metric: str = typer.Option("ncc", help="Similarity: ncc, gc, patch_ncc, multiscale_ncc or mi."),
+        fine_px: int = typer.Option(128, "--fine-px", help="Long side of the finest pyramid image, pixels."),
+        ncc_threshold: float = typer.Option(None, "--ncc-threshold", help="Final NCC each view must reach "
+                                            "(default 0.9; 0.7 with --only)."),
+        no_global: bool = typer.Option(False, "--no-global", help="Skip the CMA-ES global stage."),
+    ) -> None:
+        """Register a CT to X-rays (intensity-based 2D/3D); write tracker_from_ct and overlay PNGs."""
+        from carmnav.ct import load_labels, load_volume, roi
+        from carmnav.errors import InputError
+        from carmnav.io import read_transform, read_xray, write_transform
+        from carmnav.registration import prepared_volume, write_overlay
+        from carmnav.registration import register as run_registration
+
+        if roi_name is not None and labels is None:
+            raise InputError("--roi needs --labels (the label map the name refers to)")
+        if only and roi_name is None:
+            raise InputError("--only needs --roi (which structure to keep)")
+        volume = load_volume(ct)
+        xr = [read_xray(p) for p in xrays]
+        initial = read_transform(init) if init is not None else None
+        target = None
+        mask = lab_names = None
+        if roi_name is not None:
+            lab = load_labels(labels)
+            target = roi(lab, roi_name)
+            if only:
+                mask, lab_names = lab, [roi_name]
+        res = run_registration(volume, xr, initial, metric=metric, roi=target, mask=mask, labels=lab_names,
+                               fine_px=fine_px, ncc_threshold=ncc_threshold, global_search=not no_global)
+        overlays = []
+        for k, x in enumerate(xr):
+            png = out.with_name(f"{out.stem}_overlay_{k}.png")
+            write_overlay(png, prepared_volume(volume), res.tracker_from_ct, x.line_integral(), x.projector)
+            overlays.append(png.name)
+        details = res.to_json()
+        details.pop("tracker_from_ct")
+        write_transform(out, res.tracker_from_ct, "ct", "tracker", **details, overlays=overlays,
+                        ct=str(ct), xrays=[str(p) for p in xrays])
+        typer.echo(f"{res.message}; {res.iterations} iterations, {res.time_s:.2f} s")
+        typer.echo(f"result: {out}")
+        if not res.converged:
+            typer.echo(f"carmnav: error: registration {res.message}; the result in {out} is not reliable "
+                       "(try a closer --init, another --metric, or check the X-ray geometry)", err=True)
+            raise typer.Exit(1)

@@ -1,0 +1,54 @@
+"""Intensity-based 2D/3D registration: the CT's pose in the tracker frame from X-rays with known geometry.
+
+- :func:`register` finds ``tracker_from_ct`` by maximising the similarity of X-rays (log-converted) and DRRs:
+  ROI crop, image and volume pyramids, CMA-ES global stage, Levenberg-Marquardt on batched finite differences,
+  one or several views (biplane), a mask or label subset (one vertebra). Returns a :class:`Result` with the pose,
+  similarity, convergence verdict, trace and covariance.
+- Metrics on log images with masks: :func:`ncc`, :func:`gradient_correlation`, :func:`patch_ncc`,
+  :func:`multiscale_ncc`, :func:`mutual_information` (and :class:`Metric` with residual forms).
+- :func:`evaluate`: seeded random initial offsets, mTRE over a target region, success rate, capture range, time.
+See docs/registration.md.
+"""
+
+from carmnav.registration._evaluate import Evaluation, evaluate, mtre, random_offsets
+from carmnav.registration._metrics import (
+    METRICS,
+    Metric,
+    gradient_correlation,
+    multiscale_ncc,
+    mutual_information,
+    ncc,
+    patch_ncc,
+)
+from carmnav.registration._overlay import overlay_image, write_overlay
+from carmnav.registration._pose import cov_about_origin, offset_params, perturb
+from carmnav.registration._register import Result, prepared_volume, register, target_points
+from carmnav.registration._simulate import carm_view, simulate_views
+from carmnav.registration._views import View, as_views
+
+__all__ = [
+    "METRICS",
+    "Evaluation",
+    "Metric",
+    "Result",
+    "View",
+    "as_views",
+    "carm_view",
+    "simulate_views",
+    "cov_about_origin",
+    "evaluate",
+    "gradient_correlation",
+    "mtre",
+    "multiscale_ncc",
+    "mutual_information",
+    "ncc",
+    "offset_params",
+    "overlay_image",
+    "patch_ncc",
+    "perturb",
+    "prepared_volume",
+    "random_offsets",
+    "register",
+    "target_points",
+    "write_overlay",
+]

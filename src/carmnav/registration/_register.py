@@ -1,0 +1,429 @@
+"""``register``: the rigid pose of a CT in the tracker frame from X-rays with known geometry.
+
+Pipeline (docs/registration.md):
+1. Views: each X-ray is log-converted, checked, cropped to where the target region projects at the initial pose
+   (plus a margin) and block-averaged into a pyramid (coarse about 32 px, fine about 128 px along the long side).
+2. Volume: :func:`carmnav.drr.prepare` once (mask / label subset for one vertebra), pooled to the pyramid level
+   whose voxels match the pixel footprint at the target.
+3. Global stage (coarsest level): CMA-ES over the 6 pose parameters, one batched render per generation.
+4. Local stages (coarse to fine): Levenberg-Marquardt (Gauss-Newton with damping) on the metric's residual with
+   central-difference Jacobians, each stencil one batched render; L-BFGS for mutual information.
+5. Result: pose, similarity, NCC per view, convergence verdict, and a covariance from the Gauss-Newton Hessian.
+
+Pose update: left perturbation in the tracker frame about the target centre (see ``_pose``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from carmnav.ct import LabelMap, Volume
+from carmnav.drr import MAX_LEVEL, DRRVolume, prepare, render
+from carmnav.errors import GeometryError, InputError
+from carmnav.geometry import check_rigid
+from carmnav.registration._metrics import Metric, get_metric
+from carmnav.registration._optimise import cma_es, fd_jacobian, lbfgs, levenberg_marquardt
+from carmnav.registration._pose import cov_about_origin, offset_params, perturb_batch
+from carmnav.registration._views import as_views, crop_view, view_level
+
+__all__ = ["Result", "register", "target_points", "prepared_volume"]
+
+
+@dataclass(eq=False)
+class Result:
+    """Outcome of :func:`register`.
+
+    tracker_from_ct : (4, 4) registered pose of the CT in the tracker frame.
+    similarity : final value of the optimised metric (mean over views) at the finest level.
+    metric : its name. ncc : (n_views,) NCC of each X-ray with its DRR at the finest level (the verdict's measure).
+    converged : False when the final NCC of some view is below ``ncc_threshold``, the pose reached a bound, or the
+        optimiser produced no finite value; ``message`` says which.
+    iterations : Levenberg-Marquardt / L-BFGS iterations, all levels. time_s : wall time, s.
+    trace : one dict per iteration (stage, level, iteration, cost, similarity).
+    covariance : (6, 6) over [rotvec rad, translation mm] of a left perturbation in the tracker frame about the
+        tracker origin: tracker_from_ct_true ~= expm(xi) @ tracker_from_ct, xi ~ N(0, covariance). From the
+        Gauss-Newton Hessian scaled by the residual variance (pixels taken as independent: optimistic when
+        pixel noise is correlated, pessimistic when the residual is mostly model mismatch).
+    covariance_centre : the same about ``centre_tracker`` (the target centre, tracker frame, mm): rotation and
+        translation decoupled there.
+    offset_from_initial : (6,) [rotvec rad, translation mm] about the initial target centre.
+    """
+
+    tracker_from_ct: np.ndarray
+    similarity: float
+    metric: str
+    ncc: np.ndarray
+    converged: bool
+    message: str
+    iterations: int
+    time_s: float
+    trace: list = field(default_factory=list)
+    covariance: np.ndarray | None = None
+    covariance_centre: np.ndarray | None = None
+    centre_tracker: np.ndarray | None = None
+    initial_tracker_from_ct: np.ndarray | None = None
+    offset_from_initial: np.ndarray | None = None
+    levels: list = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        """JSON-able summary (matrices as nested lists)."""
+        return {
+            "tracker_from_ct": self.tracker_from_ct.tolist(),
+            "similarity": self.similarity,
+            "metric": self.metric,
+            "ncc": [float(v) for v in self.ncc],
+            "converged": bool(self.converged),
+            "message": self.message,
+            "iterations": self.iterations,
+            "time_s": self.time_s,
+            "covariance": None if self.covariance is None else self.covariance.tolist(),
+            "covariance_centre": None if self.covariance_centre is None else self.covariance_centre.tolist(),
+            "covariance_parameters": "[rotvec_x, rotvec_y, rotvec_z (rad), t_x, t_y, t_z (mm)], left perturbation "
+                                     "in the tracker frame (covariance: about the tracker origin; "
+                                     "covariance_centre: about centre_tracker_mm)",
+            "centre_tracker_mm": None if self.centre_tracker is None else self.centre_tracker.tolist(),
+            "offset_from_initial": None if self.offset_from_initial is None else self.offset_from_initial.tolist(),
+            "levels": self.levels,
+            "trace": self.trace,
+        }
+
+
+def prepared_volume(volume, mask=None, labels=None, hu_threshold: float | None = -800.0) -> DRRVolume:
+    """The :class:`DRRVolume` registration renders (cached on the Volume for LabelMap / no masks)."""
+    if isinstance(volume, DRRVolume):
+        return volume
+    if not isinstance(volume, Volume):
+        raise InputError(f"register() needs a carmnav.ct.Volume or a prepared DRRVolume, got {type(volume).__name__}")
+    lab_key = tuple(labels) if isinstance(labels, list | tuple | set) else labels
+    key = ("registration.prepare", id(mask) if mask is not None else None, lab_key, hu_threshold)
+    dv = volume._cache.get(key)
+    if dv is None:
+        dv = prepare(volume, mask=mask, labels=labels, hu_threshold=hu_threshold)
+        if mask is None or isinstance(mask, LabelMap):
+            volume._cache[key] = dv
+    return dv
+
+
+def _box_corners(lo, hi) -> np.ndarray:
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])], float)
+
+
+def target_points(dv: DRRVolume, roi=None) -> np.ndarray:
+    """(N, 3) CT points (mm) of the target region: ``roi`` as a carmnav.ct.ROI (its box corners), an (N, 3) array,
+    or None (the corners of the box of voxels that render: the whole prepared volume, or the mask)."""
+    if roi is None:
+        n = np.array(dv.shape) - 1
+        c = _box_corners(np.zeros(3), n)
+        return c @ dv.ct_from_voxel[:3, :3].T + dv.ct_from_voxel[:3, 3]
+    if hasattr(roi, "bbox_min_ct"):
+        return _box_corners(roi.bbox_min_ct, roi.bbox_max_ct)
+    p = np.asarray(roi, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0 or not np.all(np.isfinite(p)):
+        raise InputError(f"roi must be a carmnav.ct.ROI or finite (N, 3) CT points in mm, got shape {p.shape}")
+    return p
+
+
+class _Stage:
+    """One pyramid level: the views at that level, the volume level, and batched objectives."""
+
+    def __init__(self, views, dv, vol_level, metric: Metric, ref, centre, radius):
+        self.views = views
+        self.vol = dv.at_level(vol_level)
+        self.vol_level = vol_level
+        self.metric = metric
+        self.ref = ref
+        self.centre = centre
+        self.scale = np.r_[np.full(3, 1.0 / radius), np.ones(3)]  # x = s * scale
+        self.renders = 0
+        self.scatter = [None] * len(views)
+
+    def fit_scatter(self, s: np.ndarray, sigma_mm: float = 30.0) -> list:
+        """Per view, a smooth scatter field S (rows, cols), a fraction of the unattenuated reading, such that the
+        X-ray reads ``exp(-image) ~ exp(-drr) + S`` at parameters s: S is the Gaussian blur (sigma in detector mm)
+        of the intensity difference, clipped at 0. DRRs are then compared as ``-log(exp(-drr) + S)``."""
+        from scipy.ndimage import gaussian_filter
+
+        self.scatter = [None] * len(self.views)
+        for j, (v, d) in enumerate(zip(self.views, self.drrs(s), strict=True)):
+            sig = sigma_mm / np.array(v.projector.pixel_spacing_mm)
+            m = v.mask.astype(np.float64)
+            w = np.maximum(gaussian_filter(m, sig, mode="nearest"), 1e-6)
+
+            def smooth(a, sig=sig, m=m, w=w):
+                return gaussian_filter(a * m, sig, mode="nearest") / w
+
+            x = np.exp(-v.image)
+            p = np.exp(-d[0].astype(np.float64))
+            # Gain from the high-pass parts (scatter is smooth), then the smooth remainder is the scatter.
+            hx, hp = (x - smooth(x)) * m, (p - smooth(p)) * m
+            g = float((hx * hp).sum() / max((hp * hp).sum(), 1e-30))
+            if not g > 0:
+                continue
+            self.scatter[j] = np.maximum(smooth(x - g * p) / g, -0.5 * float(p.min()))
+        return self.scatter
+
+    def poses(self, s: np.ndarray) -> np.ndarray:
+        return perturb_batch(self.ref, np.atleast_2d(s) * self.scale, self.centre)
+
+    def drrs(self, s: np.ndarray) -> list[np.ndarray]:
+        poses = self.poses(s)
+        self.renders += len(poses) * len(self.views)
+        out = [render(self.vol, poses, v.projector, method="fast") for v in self.views]
+        return [d if q is None else -np.log(np.exp(-d.astype(np.float64)) + q[None])
+                for d, q in zip(out, self.scatter, strict=True)]
+
+    def residual(self, s: np.ndarray) -> np.ndarray:
+        w = 1.0 / np.sqrt(len(self.views))
+        return np.concatenate([self.metric.residual(v.image, d, v.mask) * w
+                               for v, d in zip(self.views, self.drrs(s), strict=True)], axis=1)
+
+    def cost(self, s: np.ndarray) -> np.ndarray:
+        """(B,) cost to minimise: mean over views of 1 - metric (or -MI)."""
+        vals = np.mean([np.atleast_1d(self.metric.value(v.image, d, v.mask))
+                        for v, d in zip(self.views, self.drrs(s), strict=True)], axis=0)
+        return 1.0 - vals if self.metric.has_residual else -vals
+
+    def sensitivity(self, p_ct: np.ndarray) -> np.ndarray:
+        """(6,) RMS displacement (pixels of this level) of the target points per unit of each scaled parameter,
+        the largest over the views (no rendering: projections only)."""
+        e = np.eye(6)
+        poses = self.poses(np.concatenate([e, -e]))
+        out = np.zeros(6)
+        for v in self.views:
+            uv = np.stack([v.projector.project(p_ct @ t[:3, :3].T + t[:3, 3]) for t in poses])
+            d = (uv[:6] - uv[6:]) / 2.0
+            out = np.maximum(out, np.sqrt(np.nanmean((d * d).sum(axis=2), axis=1)))
+        return out
+
+    def ncc(self, s: np.ndarray) -> np.ndarray:
+        ncc = Metric("ncc")
+        return np.array([ncc.value(v.image, d[0], v.mask) for v, d in zip(self.views, self.drrs(s), strict=True)])
+
+
+def _levels(size_px: int, coarse_px: int, fine_px: int) -> tuple[int, int]:
+    """(coarsest, finest) pyramid level for a crop of ``size_px`` along its long side."""
+    fine = 0
+    while size_px / 2 ** fine > fine_px and fine < MAX_LEVEL:
+        fine += 1
+    coarse = fine
+    while size_px / 2 ** (coarse + 1) >= coarse_px and coarse < MAX_LEVEL:
+        coarse += 1
+    return coarse, fine
+
+
+def register(
+    volume,
+    xrays,
+    initial_tracker_from_ct=None,
+    *,
+    metric: str | Metric = "ncc",
+    roi=None,
+    mask=None,
+    labels=None,
+    hu_threshold: float | None = -800.0,
+    margin_mm: float = 30.0,
+    coarse_px: int = 32,
+    fine_px: int = 128,
+    global_search: bool = True,
+    global_sigma_mm: float = 6.0,
+    global_generations: int = 10,
+    max_translation_mm: float = 60.0,
+    max_rotation_deg: float = 30.0,
+    max_iterations: int = 15,
+    ncc_threshold: float | None = None,
+    scatter: bool = True,
+    seed: int = 0,
+) -> Result:
+    """Register ``volume`` to ``xrays``: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
+
+    volume : :class:`carmnav.ct.Volume` (HU) or a prepared :class:`carmnav.drr.DRRVolume` (reuse one across calls).
+    xrays : one X-ray or a sequence (biplane: two; any number works): :class:`carmnav.io.XRay` (log-converted
+        if stored as intensity), or tuples (image, projector[, mask]) with image (rows, cols) line integrals,
+        projector a posed :class:`carmnav.geometry.Projector` (its ``tracker_from_source``), mask (rows, cols)
+        bool, False for collimated / overlaid pixels.
+    initial_tracker_from_ct : (4, 4) starting pose (default identity).
+    metric : "ncc" (default; the paper's correlation coefficient), "gc" (gradient correlation), "patch_ncc",
+        "multiscale_ncc" or "mi" (optimised by L-BFGS instead of Gauss-Newton).
+    roi : target region: a :class:`carmnav.ct.ROI` (e.g. ``roi(labels, "vertebrae_L1")``) or (N, 3) CT points, mm.
+        Sets the rotation centre, the detector crop and the parameter scaling. Default: the rendered volume's box.
+    mask, labels : restrict the rendered volume (as :func:`carmnav.drr.prepare`): a LabelMap and label names, e.g.
+        to register one vertebra; the ROI then defaults to the labelled voxels.
+    hu_threshold : HU below which voxels do not attenuate (air and noise out; -800 as Plastimatch).
+    margin_mm : detector margin around the projected target box, mm at the detector.
+    coarse_px, fine_px : long side of the coarsest and finest pyramid images, pixels.
+    global_search : run CMA-ES on the coarsest level first (capture range); ``global_sigma_mm`` its initial step
+        (displacement at the target radius), ``global_generations`` its length (16 poses each).
+    max_translation_mm, max_rotation_deg : bounds on the offset from the initial pose (a result at a bound is not
+        converged).
+    ncc_threshold : the verdict: every view's final NCC must reach it. Default 0.9, or 0.7 with ``mask`` (a DRR
+        of one vertebra cannot explain the whole X-ray).
+    seed : CMA-ES seed (the result is deterministic for a given seed).
+    """
+    t0 = time.perf_counter()
+    if ncc_threshold is None:
+        ncc_threshold = 0.9 if mask is None else 0.7
+    metric = get_metric(metric)
+    views = as_views(xrays)
+    init = np.eye(4) if initial_tracker_from_ct is None else check_rigid(
+        np.asarray(initial_tracker_from_ct, dtype=float), "initial tracker_from_ct")
+    dv = prepared_volume(volume, mask, labels, hu_threshold)
+    if roi is None and mask is not None:
+        roi = None  # the prepared (masked, cropped) volume's box is the labelled region
+    p_ct = target_points(dv, roi)
+    centre_ct = p_ct.mean(axis=0)
+    radius = float(max(10.0, np.sqrt(((p_ct - centre_ct) ** 2).sum(axis=1).mean())))
+    box_ct = _box_corners(p_ct.min(axis=0), p_ct.max(axis=0))
+
+    def to_tracker(pose, p):
+        return p @ pose[:3, :3].T + pose[:3, 3]
+
+    # Crop each view where the target projects; choose the pyramid.
+    crops0 = [crop_view(v, to_tracker(init, box_ct), margin_mm, 1) for v in views]
+    lv = [_levels(max(c.shape), coarse_px, fine_px) for c in crops0]
+    multiple = 2 ** max(c for c, _ in lv)
+    crops = [crop_view(v, to_tracker(init, box_ct), margin_mm, multiple) for v in views]
+    n_stages = max(c - f for c, f in lv) + 1
+    trace: list = []
+    bound_rot = np.deg2rad(max_rotation_deg) * radius
+    lower = -np.r_[np.full(3, bound_rot), np.full(3, max_translation_mm)]
+    upper = -lower
+
+    pose = init.copy()
+    iterations = 0
+    levels_info = []
+    last = None
+    for k in range(n_stages):
+        vls = [max(f, c - k) for c, f in lv]
+        sv = [view_level(cv, lvl) for cv, lvl in zip(crops, vls, strict=True)]
+        # Volume level: voxels about the size of a pixel's footprint at the target (finest view decides).
+        centre_tr = to_tracker(pose, centre_ct[None])[0]
+        px = min(v.projector.pixel_spacing_mm[0] / v.projector.magnification_at(centre_tr[None])[0] for v in sv)
+        vol_level = int(np.clip(np.floor(np.log2(max(px / dv.spacing.min(), 1.0))), 0, MAX_LEVEL))
+        st = _Stage(sv, dv, vol_level, metric, pose, centre_tr, radius)
+        # Bounds relative to the initial pose, expressed about this stage's reference.
+        x_off = offset_params(pose, init, to_tracker(init, centre_ct[None])[0]) / st.scale
+        lo, hi = lower - x_off, upper - x_off
+        if k == 0:
+            d0 = st.drrs(np.zeros(6))
+            for j, (v, d) in enumerate(zip(sv, d0, strict=True)):
+                if not np.any(d[0][v.mask] > 1e-6):
+                    raise GeometryError(f"X-ray {j}: the detector sees none of the volume at the initial pose; check "
+                                        "the X-ray geometry (tracker_from_source) and initial_tracker_from_ct")
+        # Finite-difference steps: about half a pixel of target motion per parameter (a depth step is large in
+        # a single view, where depth changes only the magnification), within [0.2 mm, 16 px at the target].
+        sens = st.sensitivity(box_ct)
+        h = np.clip(0.5 / np.maximum(sens, 1e-9), 0.2, 16.0 * px)
+        s = np.zeros(6)
+        if scatter:
+            st.fit_scatter(s)
+        # A single view sees depth along its beam only as magnification: keep it fixed except at the finest
+        # level, so that the flat direction cannot drift at coarse levels (or under the global search).
+        if len(sv) == 1 and k < n_stages - 1:
+            b = np.r_[np.zeros(3), sv[0].projector.beam_direction]
+            basis = np.linalg.svd(np.eye(6) - np.outer(b, b))[0][:, :5]
+        else:
+            basis = np.eye(6)
+        s_ref = s.copy()
+
+        def lift(z, s_ref=s_ref, basis=basis, lo=lo, hi=hi):
+            return np.clip(s_ref + np.atleast_2d(z) @ basis.T, lo, hi)
+
+        m = basis.shape[1]
+        zero = np.zeros(m)
+        h_z = np.abs(basis.T) @ h / np.maximum(np.abs(basis.T).sum(axis=1), 1e-12)
+        inf = np.full(m, np.inf)
+        if k == 0 and global_search:
+            z, c = cma_es(lambda z, st=st: st.cost(lift(z)), zero, sigma0=global_sigma_mm, lower=-inf, upper=inf,
+                          generations=global_generations, rng=seed, trace=trace, label="cma-es")
+        else:
+            z = zero
+        stage_trace: list = []
+        it = 0
+        # Alternate: scatter field at the current pose, then the pose for that field (twice when modelled).
+        for _round in range(2 if scatter else 1):
+            if scatter:
+                st.fit_scatter(lift(z)[0])
+            if metric.has_residual:
+                z, c, n_it, last = levenberg_marquardt(lambda z, st=st: st.residual(lift(z)), z, h=h_z, lower=-inf,
+                                                       upper=inf, max_iterations=max_iterations, tol=0.05 * px,
+                                                       trace=stage_trace)
+            else:
+                z, c, n_it = lbfgs(lambda z, st=st: st.cost(lift(z)), z, h=h_z, lower=-inf, upper=inf,
+                                   max_iterations=2 * max_iterations, trace=stage_trace)
+                last = None
+            it += n_it
+        if m < 6:
+            last = None
+        s = lift(z)[0]
+        iterations += it
+        trace.extend(stage_trace)
+        for t in trace:
+            t.setdefault("level", k)
+            t["similarity"] = (1.0 - t["cost"]) if metric.has_residual else -t["cost"]
+        pose = st.poses(s)[0]
+        at_bound = bool(np.any(np.isclose(s, lo, atol=1e-6) | np.isclose(s, hi, atol=1e-6)))
+        levels_info.append({"stage": k, "detector_levels": vls, "volume_level": vol_level,
+                            "scatter_mean": [None if q is None else float(q.mean()) for q in st.scatter],
+                            "image_px": [list(v.shape) for v in sv], "pixel_at_target_mm": px,
+                            "iterations": it, "renders": st.renders, "cost": c})
+        final_stage = st
+        final_s = s
+    # Verdict and covariance at the finest level.
+    ncc_views = final_stage.ncc(final_s)
+    sim = float(1.0 - c) if metric.has_residual else float(-c)
+    if last is None:  # MI path: the NCC residual's Jacobian gives the covariance
+        r, jac = fd_jacobian(_ncc_stage(final_stage).residual, final_s, h)
+    else:
+        jac, r = last
+    n_res = max(r.size - 6, 1)
+    s2 = float(r @ r) / n_res
+    hess = jac.T @ jac
+    try:
+        cov_s = s2 * np.linalg.inv(hess)
+        sc = np.diag(final_stage.scale)
+        cov_c = sc @ cov_s @ sc
+        cov_c = 0.5 * (cov_c + cov_c.T)
+        cov_o = cov_about_origin(cov_c, final_stage.centre)
+    except np.linalg.LinAlgError:
+        cov_c = cov_o = None
+    problems = []
+    if not np.all(np.isfinite(pose)) or not np.isfinite(sim):
+        problems.append("the optimiser produced no finite similarity")
+    low = [j for j, v in enumerate(ncc_views) if not v >= ncc_threshold]
+    if low:
+        problems.append("final NCC " + ", ".join(f"{ncc_views[j]:.3f} (X-ray {j})" for j in low)
+                        + f" below the threshold {ncc_threshold:g}")
+    if at_bound:
+        problems.append(f"the pose reached a bound of the search ({max_translation_mm:g} mm / "
+                        f"{max_rotation_deg:g} deg from the initial pose)")
+    converged = not problems
+    msg = ("converged: NCC " + ", ".join(f"{v:.3f}" for v in ncc_views)) if converged else \
+        "did not converge: " + "; ".join(problems)
+    c_init = to_tracker(init, centre_ct[None])[0]
+    return Result(
+        tracker_from_ct=pose,
+        similarity=sim,
+        metric=metric.name,
+        ncc=ncc_views,
+        converged=converged,
+        message=msg,
+        iterations=iterations,
+        time_s=time.perf_counter() - t0,
+        trace=trace,
+        covariance=cov_o,
+        covariance_centre=cov_c,
+        centre_tracker=final_stage.centre,
+        initial_tracker_from_ct=init,
+        offset_from_initial=offset_params(pose, init, c_init),
+        levels=levels_info,
+    )
+
+
+def _ncc_stage(st: _Stage) -> _Stage:
+    out = _Stage.__new__(_Stage)
+    out.__dict__.update(st.__dict__)
+    out.metric = Metric("ncc")
+    return out
