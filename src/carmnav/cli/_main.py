@@ -14,6 +14,7 @@ COMMAND_MODULES = (
     "carmnav.cli._info",
     "carmnav.cli._phantom",
     "carmnav.cli._demo",
+    "carmnav.cli._register",
     "carmnav.cli._kinematics",
     "carmnav.cli._plan",
     "carmnav.cli._drr",
