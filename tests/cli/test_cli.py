@@ -54,6 +54,10 @@ def test_demo_quick(tmp_path):
     results = json.loads((tmp_path / "d" / "results.json").read_text())
     assert results["version"] == 1
     assert results["stages"]["phantom"]["n_markers"] == 11
+    drr = results["stages"]["drr"]
+    assert drr["ap"]["ncc_fast_vs_exact"] > 0.9999 and drr["lateral"]["ncc_fast_vs_exact"] > 0.9999
+    # a lateral ray crosses more tissue than an AP one (the block is wider than deep)
+    assert drr["lateral"]["max_line_integral"] > drr["ap"]["max_line_integral"]
     kin = results["stages"]["kinematics"]
     assert kin["workspace"]["mobile_base"] >= kin["workspace"]["fixed_base"]
     assert all(640 < a < 670 for a in kin["orbital_fit"]["semi_axes_mm"])

@@ -16,6 +16,8 @@ __all__ = ["DEMO_STAGES", "run_demo"]
 # Pipeline order; each module has NAME and run(ctx) -> StageResult.
 DEMO_STAGES = (
     "carmnav.demo._stage_phantom",
+    "carmnav.demo._stage_drr",
+    "carmnav.demo._stage_registration",
     "carmnav.demo._stage_kinematics",
     "carmnav.demo._stage_planning",
 )
