@@ -24,7 +24,7 @@ def register(app: typer.Typer) -> None:
         roi_name: str = typer.Option(None, "--roi", help="Target label (e.g. vertebrae_L1): rotation centre and "
                                      "detector crop. Needs --labels."),
         only: bool = typer.Option(False, "--only", help="Render only the --roi structure (register one vertebra)."),
-        metric: str = typer.Option("ncc", help="Similarity: ncc, gc, patch_ncc, multiscale_ncc or mi."),
+        metric: str = typer.Option("gc", help="Similarity: ncc, gc, patch_ncc, multiscale_ncc or mi."),
         fine_px: int = typer.Option(128, "--fine-px", help="Long side of the finest pyramid image, pixels."),
         ncc_threshold: float = typer.Option(None, "--ncc-threshold", help="Final NCC each view must reach "
                                             "(default 0.9; 0.7 with --only)."),

@@ -219,7 +219,7 @@ def register(
     xrays,
     initial_tracker_from_ct=None,
     *,
-    metric: str | Metric = "ncc",
+    metric: str | Metric = "gc",
     roi=None,
     mask=None,
     labels=None,
@@ -245,8 +245,9 @@ def register(
         projector a posed :class:`carmnav.geometry.Projector` (its ``tracker_from_source``), mask (rows, cols)
         bool, False for collimated / overlaid pixels.
     initial_tracker_from_ct : (4, 4) starting pose (default identity).
-    metric : "ncc" (default; the paper's correlation coefficient), "gc" (gradient correlation), "patch_ncc",
-        "multiscale_ncc" or "mi" (optimised by L-BFGS instead of Gauss-Newton).
+    metric : "gc" (gradient correlation, default: the most accurate on scatter-blurred simulated X-rays in our
+        benchmark), "ncc" (the paper's correlation coefficient), "patch_ncc", "multiscale_ncc" or "mi"
+        (optimised by L-BFGS instead of Gauss-Newton). The verdict always uses NCC.
     roi : target region: a :class:`carmnav.ct.ROI` (e.g. ``roi(labels, "vertebrae_L1")``) or (N, 3) CT points, mm.
         Sets the rotation centre, the detector crop and the parameter scaling. Default: the rendered volume's box.
     mask, labels : restrict the rendered volume (as :func:`carmnav.drr.prepare`): a LabelMap and label names, e.g.

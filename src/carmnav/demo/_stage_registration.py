@@ -1,0 +1,82 @@
+"""Demo stage: register the phantom CT into the tracker frame from a simulated biplane pair (PA + lateral)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from carmnav.demo._context import DemoContext, StageResult
+from carmnav.report import Section, image_panel
+
+NAME = "registration"
+ROI = "vertebrae_L3"
+
+
+def run(ctx: DemoContext) -> StageResult:
+    from carmnav.ct import roi
+    from carmnav.demo._room import default_room
+    from carmnav.drr import render
+    from carmnav.geometry import rotation_angle
+    from carmnav.registration import carm_view, mtre, overlay_image, perturb, prepared_volume, register, simulate_views
+
+    ph = ctx.state["phantom"]
+    room = default_room(ph)
+    truth = room.tracker_from_ct
+    r = roi(ph.labels, ROI)
+    lab = ph.labels
+    target_ct = (np.argwhere(lab.labels == lab.id_of(ROI))[::5] @ lab.ct_from_voxel[:3, :3].T
+                 + lab.ct_from_voxel[:3, 3])
+    centre_tr = truth[:3, :3] @ r.centre_ct + truth[:3, 3]
+    size, px = ((128, 128), 1.6) if ctx.quick else ((256, 256), 0.8)
+    # Views set up in the CT frame (AP and lateral of the patient), then placed in the tracker by the true pose.
+    projectors = []
+    for lao in (0.0, 90.0):
+        p_ct = carm_view(r.centre_ct, lao_deg=lao, size_px=size, pixel_spacing_mm=(px, px))
+        projectors.append(p_ct.with_pose(truth @ p_ct.tracker_from_source))
+    vol = prepared_volume(ph.volume)
+    xrays = simulate_views(ph.volume, truth, projectors, seed=ctx.seed + 1)
+    # The start: a rough pre-registration (e.g. from skin markers) 9 mm / 4.5 deg off.
+    offset = np.r_[np.deg2rad([2.0, -3.0, 2.5]), 6.0, -4.0, 5.0]
+    init = perturb(truth, offset, centre_tr)
+    res = register(vol, xrays, init, roi=r)
+    single = register(vol, xrays[:1], init, roi=r)
+    e0, e1, e2 = (mtre(t, truth, target_ct) for t in (init, single.tracker_from_ct, res.tracker_from_ct))
+    ctx.state["tracker_from_ct"] = res.tracker_from_ct
+    ctx.state["tracker_from_ct_cov"] = res.covariance
+    sd = np.sqrt(np.diag(res.covariance_centre))
+    figs = []
+    for k, (img, p) in enumerate(xrays):
+        before = render(vol, init, p)
+        after = render(vol, res.tracker_from_ct, p)
+        figs.append((f"X-ray {k} ({'PA' if k == 0 else 'lateral'}) with DRR edges: initial pose, registered pose.",
+                     image_panel([("initial", overlay_image(img, before)), ("registered", overlay_image(img, after))])))
+    results = {
+        "roi": ROI,
+        "initial_mtre_mm": e0,
+        "biplane": {"mtre_mm": e2, "converged": bool(res.converged), "message": res.message, "time_s": res.time_s,
+                    "iterations": res.iterations, "ncc": res.ncc.tolist(),
+                    "rotation_error_deg": float(np.degrees(rotation_angle(res.tracker_from_ct
+                                                                          @ np.linalg.inv(truth))))},
+        "single_view": {"mtre_mm": e1, "converged": bool(single.converged), "time_s": single.time_s},
+        "tracker_from_ct": res.tracker_from_ct.tolist(),
+        "tracker_from_ct_cov": res.covariance.tolist(),
+        "std_about_roi_centre": {"rotation_deg": np.degrees(sd[:3]).tolist(), "translation_mm": sd[3:].tolist()},
+    }
+    section = Section(
+        "Registration (CT to tracker, intensity-based 2D/3D)",
+        text=(f"Simulated PA and lateral exposures of the phantom at its true pose (exact line integrals, Poisson "
+              f"noise, 20 % scatter blur), registered from a start {e0:.1f} mm mTRE off over {ROI}. Biplane: "
+              f"mTRE {e2:.2f} mm in {res.time_s:.1f} s ({res.message}). One view (PA): mTRE {e1:.2f} mm (depth "
+              "along the beam is its weak direction). The planning stage uses the registered pose and its "
+              "covariance."),
+        tables=[("registration", {
+            "initial mTRE (mm)": round(e0, 2),
+            "biplane mTRE (mm)": round(e2, 3),
+            "single-view mTRE (mm)": round(e1, 3),
+            "biplane time (s)": round(res.time_s, 2),
+            "final NCC per view": [round(v, 4) for v in res.ncc],
+            "1-sigma about the ROI centre, rotation (deg)": np.round(np.degrees(sd[:3]), 3).tolist(),
+            "1-sigma about the ROI centre, translation (mm)": np.round(sd[3:], 3).tolist(),
+        })],
+        figures=figs,
+    )
+    return StageResult(section, results)
