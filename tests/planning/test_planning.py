@@ -251,3 +251,20 @@ def test_device_without_base_pose_is_refused():
                       device=dev)
     with pytest.raises(PlanningError, match="tracker_from_base"):
         plan_view(req)
+
+
+def test_hand_inside_the_phantom_skin_is_refused(phantom_coarse):
+    """Outward normals of the phantom's skin isosurface: a hand inside the block is refused, one above is not."""
+    from carmnav.ct import roi
+    from carmnav.planning import request_for_roi, surface_from_mesh
+
+    ph = phantom_coarse
+    pts, nrm = surface_from_mesh(ph.skin_mesh(), np.eye(4))
+    c = roi(ph.labels, "vertebrae_L3").centre_ct
+    kw = dict(surface_points_mm=pts, surface_normals=nrm, near_mm=300.0, far_mm=450.0)
+    inside = Hand(c + [60, -45, 0])  # 45 mm posterior of L3, still 25 mm under the skin (y = -70)
+    with pytest.raises(PlanningError, match="inside the patient"):
+        plan_view(request_for_roi(ph.labels, "vertebrae_L3", np.eye(4), PROJ, view="ap", hands=[inside], **kw))
+    above = Hand(c + [120, -160, 0])
+    plan = plan_view(request_for_roi(ph.labels, "vertebrae_L3", np.eye(4), PROJ, view="ap", hands=[above], **kw))
+    assert plan.clearances_mm["hand_0"] >= 20 - 1e-6
