@@ -172,8 +172,14 @@ class _Stage:
         poses = self.poses(s)
         self.renders += len(poses) * len(self.views)
         out = [render(self.vol, poses, v.projector, method="fast") for v in self.views]
-        return [d if q is None else -np.log(np.exp(-d.astype(np.float64)) + q[None])
-                for d, q in zip(out, self.scatter, strict=True)]
+        res = []
+        for d, q in zip(out, self.scatter, strict=True):
+            if q is None:
+                res.append(d)
+            else:
+                e = np.exp(-d.astype(np.float64))
+                res.append(-np.log(np.maximum(e + q[None], 0.5 * e)))
+        return res
 
     def residual(self, s: np.ndarray) -> np.ndarray:
         w = 1.0 / np.sqrt(len(self.views))
@@ -224,7 +230,7 @@ def register(
     mask=None,
     labels=None,
     hu_threshold: float | None = -800.0,
-    margin_mm: float = 30.0,
+    margin_mm: float = 60.0,
     coarse_px: int = 32,
     fine_px: int = 128,
     global_search: bool = True,
