@@ -147,6 +147,8 @@ def _joseph_ray(flat, first, last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm
         sm, dm, nm, stm = sz, dz, n2, 1
         sa, da, na, sta = sx, dx, n0, st0
         sb, db, nb, stb = sy, dy, n1, st1
+    if dm == 0.0:  # a zero-length ray
+        return 0.0
     skip = stm == 1  # the occupied spans hold along the contiguous axis
     pa = sm + t0 * dm
     pb = sm + t1 * dm
@@ -304,6 +306,8 @@ def _runs_ray(vol, prefix, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
     ax, ay, az = abs(dx), abs(dy), abs(dz)
     if az < ax or az < ay:
         return _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm)
+    if az == 0.0:  # a zero-length ray
+        return 0.0
     t0, t1 = _clip(sx, sy, sz, dx, dy, dz, n0, n1, n2)
     if t1 <= t0:
         return 0.0
