@@ -144,3 +144,13 @@ def test_jit_cache_is_reused_by_a_second_process():
     assert all(r.returncode == 0 for r in runs), runs[-1].stderr
     hits, misses = (int(x) for x in runs[1].stdout.split())
     assert hits >= 1 and misses == 0
+
+
+def test_level_halves_the_image_and_the_sidecar_says_so(ct_dir, tmp_path):
+    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd", 800, "--size", "40x48", "--spacing", 4,
+                  "--level", 1, "--out", tmp_path / "l.npy")
+    assert res.exit_code == 0, res.output
+    xr = read_xray(tmp_path / "l.json")
+    assert xr.image.shape == (20, 24) and xr.projector.pixel_spacing_mm == (8.0, 8.0)
+    vol = load_volume(ct_dir / "ct.nii.gz")
+    np.testing.assert_allclose(xr.image, render(vol, np.eye(4), _pose_projector(), level=1), rtol=1e-6)

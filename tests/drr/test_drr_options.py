@@ -93,3 +93,33 @@ def test_mask_errors(phantom):
         prepare(vol, mask=np.ones((3, 3, 3), bool))
     with pytest.raises(InputError, match="nothing to render"):
         prepare(vol, mask=np.zeros(vol.shape, bool))
+
+
+def test_pyramid_pooling_keeps_geometry_on_anisotropic_grids():
+    """A bright 4x4x2 block on a 0.5 x 0.5 x 2 mm grid: the level-2 render puts its centroid where the
+    Projector predicts and keeps its total attenuation."""
+    from drr_helpers import oblique_affine
+
+    from carmnav.ct import Volume
+
+    shape = (40, 36, 12)
+    hu = np.full(shape, -1000.0, np.float32)
+    hu[21:25, 9:13, 6:8] = 3000.0
+    vol = Volume(hu, oblique_affine(shape, (0.5, 0.5, 2.0)))
+    centre = vol.ct_from_voxel @ np.array([22.5, 10.5, 6.5, 1.0])
+    proj = look_at(centre[:3] + [3.0, -2.0, 1.0], [0.2, 0.3, 1.0], 400.0, sdd_mm=800.0, size=(96, 96), spacing=0.5)
+    pv = prepare(vol)
+    assert tuple(np.round(pv.at_level(2).spacing, 6)) == (2.0, 2.0, 2.0)  # x4, x4, x1: isotropic first
+    for level in (0, 1, 2):
+        img = render(pv, np.eye(4), proj, level=level, method="exact")
+        p = proj.downsampled(2**level)
+        (u0, v0), = p.project(centre[:3])
+        v, u = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
+        w = img / img.sum()
+        np.testing.assert_allclose([(w * u).sum(), (w * v).sum()], [u0, v0], atol=0.25)
+        # Total attenuation (sum over the detector area) is kept by pooling.
+        area = p.pixel_spacing_mm[0] * p.pixel_spacing_mm[1]
+        if level == 0:
+            total0 = img.sum() * area
+        else:
+            assert abs(img.sum() * area / total0 - 1) < 0.02
