@@ -130,3 +130,12 @@ def test_mask_shape_checked(scene):
     img, p = scene.xrays[0]
     with pytest.raises(InputError, match="mask"):
         register(scene.phantom.volume, [(img, p, np.ones((3, 3), bool))], scene.truth)
+
+
+def test_pose_at_bound_is_reported(scene):
+    # A pure in-plane shift of 6 mm per axis (a strong pull) against a 3 mm search box.
+    init = perturb(scene.truth, np.r_[0, 0, 0, 6.0, 0, 6.0], scene.centre_tracker)
+    res = register(scene.phantom.volume, scene.xrays, init, roi=scene.roi, max_translation_mm=3.0, max_rotation_deg=1.0,
+                   global_search=False)
+    assert not res.converged
+    assert "bound" in res.message

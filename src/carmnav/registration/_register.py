@@ -371,7 +371,10 @@ def register(
             t.setdefault("level", k)
             t["similarity"] = (1.0 - t["cost"]) if metric.has_residual else -t["cost"]
         pose = st.poses(s)[0]
-        at_bound = bool(np.any(np.isclose(s, lo, atol=1e-6) | np.isclose(s, hi, atol=1e-6)))
+        # At a bound: the offset from the initial pose (about the initial target centre, scaled units) within
+        # 20 % of the search box's half-width from one of its faces.
+        x_fin = offset_params(pose, init, to_tracker(init, centre_ct[None])[0]) / st.scale
+        at_bound = bool(np.any(np.abs(x_fin) > 0.8 * upper))
         levels_info.append({"stage": k, "detector_levels": vls, "volume_level": vol_level,
                             "scatter_mean": [None if q is None else float(q.mean()) for q in st.scatter],
                             "image_px": [list(v.shape) for v in sv], "pixel_at_target_mm": px,
@@ -404,7 +407,7 @@ def register(
         problems.append("final NCC " + ", ".join(f"{ncc_views[j]:.3f} (X-ray {j})" for j in low)
                         + f" below the threshold {ncc_threshold:g}")
     if at_bound:
-        problems.append(f"the pose reached a bound of the search ({max_translation_mm:g} mm / "
+        problems.append(f"the pose reached a bound of the search (80 % of {max_translation_mm:g} mm or "
                         f"{max_rotation_deg:g} deg from the initial pose)")
     converged = not problems
     msg = ("converged: NCC " + ", ".join(f"{v:.3f}" for v in ncc_views)) if converged else \
