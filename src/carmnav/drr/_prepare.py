@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from functools import cached_property
 
 import numpy as np
 
@@ -23,8 +23,9 @@ __all__ = ["DRRVolume", "Layout", "prepare", "MAX_LEVEL"]
 MAX_LEVEL = 6
 
 
-class Layout(NamedTuple):
-    """A copy of mu for the kernels.
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """A copy of mu for the kernels, with the per-method tables built on first use.
 
     mu : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD) float32 with
         ``mu[PAD:-PAD, PAD:-PAD, PAD:-PAD] == volume.mu.transpose(perm)``.
@@ -38,9 +39,22 @@ class Layout(NamedTuple):
 
     mu: np.ndarray
     perm: tuple[int, int, int]
-    prefix: np.ndarray
-    cell_first: np.ndarray
-    cell_last: np.ndarray
+
+    @cached_property
+    def prefix(self) -> np.ndarray:
+        return _prefix_sums(self.mu)
+
+    @cached_property
+    def _spans(self) -> tuple[np.ndarray, np.ndarray]:
+        return _occupied_spans(self.mu)
+
+    @property
+    def cell_first(self) -> np.ndarray:
+        return self._spans[0]
+
+    @property
+    def cell_last(self) -> np.ndarray:
+        return self._spans[1]
 
 
 def _prefix_sums(arr: np.ndarray) -> np.ndarray:
@@ -122,7 +136,7 @@ class DRRVolume:
                 arr = np.pad(self.mu.transpose(perm), PAD, mode="edge")
                 arr = np.ascontiguousarray(arr, dtype=np.float32)
                 arr.setflags(write=False)
-                lay = Layout(arr, perm, _prefix_sums(arr), *_occupied_spans(arr))
+                lay = Layout(arr, perm)
                 self._cache[key] = lay
         return lay
 

@@ -18,6 +18,9 @@ from carmnav.geometry import MAX_DETECTOR_PIXELS, Projector, check_rigid
 __all__ = ["render", "METHODS", "ray_parameters"]
 
 PARALLEL_CHUNK_TILES = 4
+_NO_PREFIX = np.zeros((1, 1, 1))
+_NO_PREFIX.setflags(write=False)  # same numba type as a real prefix table: one compiled specialisation
+_NO_SPANS = np.zeros((1, 1), dtype=np.int64)
 METHODS = {"fast": METHOD_RUNS, "runs": METHOD_RUNS, "joseph": METHOD_JOSEPH, "exact": METHOD_SIDDON,
            "siddon": METHOD_SIDDON}
 
@@ -150,8 +153,10 @@ def render(
     out = np.empty((len(poses), rows, cols), dtype=np.float32)
     old_chunk = numba.set_parallel_chunksize(PARALLEL_CHUNK_TILES)  # dynamic scheduling: tiles differ in cost
     try:
-        cast_kernel(METHODS[method], lay.mu, lay.prefix, lay.cell_first, lay.cell_last,
-                    src, a0, a1, a2, geom, _rows_inner(a0, a1), out)
+        code = METHODS[method]
+        prefix = lay.prefix if code == METHOD_RUNS else _NO_PREFIX  # tables only for the method that reads them
+        first, last = (lay.cell_first, lay.cell_last) if code == METHOD_JOSEPH else (_NO_SPANS, _NO_SPANS)
+        cast_kernel(code, lay.mu, prefix, first, last, src, a0, a1, a2, geom, _rows_inner(a0, a1), out)
     finally:
         numba.set_parallel_chunksize(old_chunk)
     return out[0] if single else out
