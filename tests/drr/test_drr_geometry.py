@@ -63,3 +63,18 @@ def test_left_right_and_up_down_in_an_anterior_view():
     assert cols[:40].max() < 1e-3 * cols.max()
     assert np.argmax(rows) < 25  # low rows (top of the image)
     assert rows[40:].max() < 1e-3 * rows.max()
+
+
+def test_documented_default_rolls():
+    """docs/drr.md: PA (beam +y) with roll 0 is head-up, patient's right at high columns; AP (beam -y) with roll 0
+    is head-down, and roll 180 gives the head-up, patient's-left-at-high-columns view of the test above."""
+    from carmnav.geometry import SourcePose, transform_from_source_pose
+
+    def frame(a, b, g, roll):
+        t = transform_from_source_pose(SourcePose(0.0, 0.0, 0.0, *np.radians([a, b, g]), roll=np.radians(roll)))
+        return t[:3, :3]
+
+    np.testing.assert_allclose(frame(90, 0, 90, 0), np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]).T, atol=1e-12)
+    np.testing.assert_allclose(frame(90, 180, 90, 0), np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]]).T, atol=1e-12)
+    np.testing.assert_allclose(frame(90, 180, 90, 180), np.array([[-1, 0, 0], [0, 0, -1], [0, -1, 0]]).T,
+                               atol=1e-12)
