@@ -123,3 +123,12 @@ def test_pyramid_pooling_keeps_geometry_on_anisotropic_grids():
             total0 = img.sum() * area
         else:
             assert abs(img.sum() * area / total0 - 1) < 0.02
+
+
+def test_levels_compose(phantom):
+    pv = prepare(phantom.volume)
+    two = pv.at_level(2)
+    assert pv.at_level(1).at_level(2).shape == two.shape
+    np.testing.assert_allclose(pv.at_level(1).at_level(2).spacing, two.spacing)
+    with pytest.raises(InputError, match="already at level"):
+        two.at_level(1)

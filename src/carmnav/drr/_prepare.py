@@ -157,15 +157,15 @@ class DRRVolume:
         with self._lock:
             out = self._cache.get(key)
             if out is None:
-                out = _pool(self, level)
+                out = _pool(self, level - self.level, level)
                 self._cache[key] = out
         return out
 
 
-def _pool(vol: DRRVolume, level: int) -> DRRVolume:
-    """Average-pool ``vol`` (level 0 relative) to pyramid ``level``."""
+def _pool(vol: DRRVolume, steps: int, level: int) -> DRRVolume:
+    """Average-pool ``vol`` by ``steps`` pyramid levels; the result is labelled ``level``."""
     sp = vol.spacing
-    f = np.maximum(1, np.round(2.0**level * sp.min() / sp)).astype(int)
+    f = np.maximum(1, np.round(2.0**steps * sp.min() / sp)).astype(int)
     mu = vol.mu
     n = np.array(mu.shape)
     m = -(-n // f)  # ceil
