@@ -22,7 +22,7 @@ from carmnav.registration._metrics import (
 )
 from carmnav.registration._overlay import overlay_image, write_overlay
 from carmnav.registration._pose import cov_about_origin, offset_params, perturb
-from carmnav.registration._register import Result, prepared_volume, register, target_points
+from carmnav.registration._register import Result, prepared_volume, register, register_once, target_points
 from carmnav.registration._simulate import carm_view, simulate_views
 from carmnav.registration._views import View, as_views
 
@@ -49,6 +49,7 @@ __all__ = [
     "prepared_volume",
     "random_offsets",
     "register",
+    "register_once",
     "target_points",
     "write_overlay",
 ]

@@ -29,7 +29,7 @@ from carmnav.registration._optimise import cma_es, fd_jacobian, lbfgs, levenberg
 from carmnav.registration._pose import cov_about_origin, offset_params, perturb_batch
 from carmnav.registration._views import as_views, crop_view, view_level
 
-__all__ = ["Result", "register", "target_points", "prepared_volume"]
+__all__ = ["Result", "register", "register_once", "target_points", "prepared_volume"]
 
 
 @dataclass(eq=False)
@@ -67,6 +67,8 @@ class Result:
     initial_tracker_from_ct: np.ndarray | None = None
     offset_from_initial: np.ndarray | None = None
     levels: list = field(default_factory=list)
+    low_similarity: bool = False
+    attempts: int = 1
 
     def to_json(self) -> dict:
         """JSON-able summary (matrices as nested lists)."""
@@ -87,6 +89,7 @@ class Result:
             "centre_tracker_mm": None if self.centre_tracker is None else self.centre_tracker.tolist(),
             "offset_from_initial": None if self.offset_from_initial is None else self.offset_from_initial.tolist(),
             "levels": self.levels,
+            "attempts": self.attempts,
             "trace": self.trace,
         }
 
@@ -220,7 +223,30 @@ def _levels(size_px: int, coarse_px: int, fine_px: int) -> tuple[int, int]:
     return coarse, fine
 
 
-def register(
+def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, **kwargs) -> Result:
+    """Register ``volume`` to ``xrays``: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
+
+    One run of the pipeline (see :func:`register_once` for every option); when its verdict fails on the
+    similarity, up to ``restarts`` more runs from the same start with another CMA-ES seed and a 1.5x wider
+    global step, keeping the best by similarity (``Result.attempts`` counts the runs; times add up).
+    """
+    t0 = time.perf_counter()
+    best = register_once(volume, xrays, initial_tracker_from_ct, **kwargs)
+    attempts = 1
+    seed = kwargs.pop("seed", 0)
+    sigma = kwargs.pop("global_sigma_mm", 6.0)
+    while best.low_similarity and attempts <= restarts and kwargs.get("global_search", True):
+        res = register_once(volume, xrays, initial_tracker_from_ct, seed=seed + attempts,
+                            global_sigma_mm=sigma * 1.5 ** attempts, **kwargs)
+        attempts += 1
+        if res.similarity > best.similarity:
+            best = res
+    best.attempts = attempts
+    best.time_s = time.perf_counter() - t0
+    return best
+
+
+def register_once(
     volume,
     xrays,
     initial_tracker_from_ct=None,
@@ -240,10 +266,11 @@ def register(
     max_rotation_deg: float = 30.0,
     max_iterations: int = 15,
     ncc_threshold: float | None = None,
+    similarity_threshold: float | None = None,
     scatter: bool = True,
     seed: int = 0,
 ) -> Result:
-    """Register ``volume`` to ``xrays``: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
+    """One registration run: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
 
     volume : :class:`carmnav.ct.Volume` (HU) or a prepared :class:`carmnav.drr.DRRVolume` (reuse one across calls).
     xrays : one X-ray or a sequence (biplane: two; any number works): :class:`carmnav.io.XRay` (log-converted
@@ -267,12 +294,16 @@ def register(
         converged).
     ncc_threshold : the verdict: every view's final NCC must reach it. Default 0.9, or 0.7 with ``mask`` (a DRR
         of one vertebra cannot explain the whole X-ray).
+    similarity_threshold : the verdict on the optimised metric (mean over views). Default 0.8 for "gc" without a
+        mask (wrong optima on the chest CT ended at 0.63-0.74, right ones at about 0.97), else none.
     seed : CMA-ES seed (the result is deterministic for a given seed).
     """
     t0 = time.perf_counter()
     if ncc_threshold is None:
         ncc_threshold = 0.9 if mask is None else 0.7
     metric = get_metric(metric)
+    if similarity_threshold is None and metric.name == "gc" and mask is None:
+        similarity_threshold = 0.8
     views = as_views(xrays)
     init = np.eye(4) if initial_tracker_from_ct is None else check_rigid(
         np.asarray(initial_tracker_from_ct, dtype=float), "initial tracker_from_ct")
@@ -406,6 +437,9 @@ def register(
     if low:
         problems.append("final NCC " + ", ".join(f"{ncc_views[j]:.3f} (X-ray {j})" for j in low)
                         + f" below the threshold {ncc_threshold:g}")
+    low_sim = similarity_threshold is not None and not sim >= similarity_threshold
+    if low_sim:
+        problems.append(f"final {metric.name} {sim:.3f} below the threshold {similarity_threshold:g}")
     if at_bound:
         problems.append(f"the pose reached a bound of the search (80 % of {max_translation_mm:g} mm or "
                         f"{max_rotation_deg:g} deg from the initial pose)")
@@ -429,6 +463,7 @@ def register(
         initial_tracker_from_ct=init,
         offset_from_initial=offset_params(pose, init, c_init),
         levels=levels_info,
+        low_similarity=bool(low_sim or bool(low)),
     )
 
 
