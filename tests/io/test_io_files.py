@@ -222,3 +222,16 @@ def test_read_image_formats_and_errors(tmp_path):
         _one_line(err)
     with pytest.raises(FormatError, match="cannot write"):
         write_image(tmp_path / "x.bmp", np.zeros((2, 2)))
+
+
+def test_dicom_image_applies_rescale(tmp_path):
+    """A DICOM X-ray written with RescaleSlope/Intercept reads back as the float values it stores."""
+    pytest.importorskip("pydicom")
+    from carmnav.drr._output import write_dicom
+    from carmnav.geometry import Projector
+    from carmnav.io import read_image
+
+    img = np.linspace(0.0, 6.5, 12 * 10, dtype=np.float32).reshape(12, 10)
+    write_dicom(tmp_path / "x.dcm", img, Projector(1000.0, (12, 10), (1.0, 1.0)))
+    back = read_image(tmp_path / "x.dcm")
+    assert np.allclose(back, img, atol=6.5 / 65535 * 1.01)

@@ -51,8 +51,10 @@ def read_image(path) -> np.ndarray:
             arr = tifffile.imread(path)
         elif sfx in (".dcm", ""):
             import pydicom
+            from pydicom.pixels import apply_modality_lut
 
-            arr = pydicom.dcmread(path).pixel_array
+            ds = pydicom.dcmread(path)
+            arr = apply_modality_lut(ds.pixel_array, ds)  # RescaleSlope / RescaleIntercept
         else:
             raise FormatError(f"{path}: unknown image format {sfx!r}; use .npy, .png, .tif or DICOM")
     except FormatError:
