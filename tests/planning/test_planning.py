@@ -121,20 +121,21 @@ def test_collision_with_obstacles_is_avoided():
         assert table.distance(world).min() >= 20 - 6.0  # the planner samples a 7 x 7 grid per face
 
 
-@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.floats(-250, 250), st.floats(-250, 250), st.floats(600, 1400)), min_size=1,
-                max_size=3), st.floats(0, 40), st.sampled_from([PROJ, NARROW]))
-def test_random_scenes_constraints_and_optimality(hand_xyz, radius, proj):
+                max_size=3), st.floats(0, 40), st.sampled_from([PROJ, NARROW]),
+       st.sampled_from(["rectangular", "circular"]))
+def test_random_scenes_constraints_and_optimality(hand_xyz, radius, proj, cone):
     hands = [Hand(list(h), radius_mm=radius) for h in hand_xyz]
     if any(np.linalg.norm(np.array(h) - [0, 0, 1000]) - radius < 20 for h in hand_xyz):
         return
     req = request(hands, proj=proj)
     try:
-        paper = plan_view(req, method="paper")
+        paper = plan_view(req, method="paper", cone=cone)
     except PlanningError:
         paper = None
     try:
-        best = plan_view(req, method="optimal")
+        best = plan_view(req, method="optimal", cone=cone)
     except PlanningError:
         assert paper is None, "the default method must succeed whenever the paper method does"
         return
@@ -142,7 +143,7 @@ def test_random_scenes_constraints_and_optimality(hand_xyz, radius, proj):
         assert 500 - 1e-6 <= plan.distance_mm <= 800 + 1e-6
         assert plan.tilt_rad <= np.deg2rad(10) + 1e-6
         for hand in hands:
-            assert independent_hand_clearance(plan, hand) >= 20 - 0.5
+            assert independent_hand_clearance(plan, hand, cone) >= 20 - 0.5
     if paper is not None:
         assert best.cost["total"] <= paper.cost["total"] + 1e-9
 
@@ -268,3 +269,26 @@ def test_hand_inside_the_phantom_skin_is_refused(phantom_coarse):
     above = Hand(c + [120, -160, 0])
     plan = plan_view(request_for_roi(ph.labels, "vertebrae_L3", np.eye(4), PROJ, view="ap", hands=[above], **kw))
     assert plan.clearances_mm["hand_0"] >= 20 - 1e-6
+
+
+def test_roll_for_image_up_puts_that_direction_at_the_top():
+    from carmnav.planning import roll_for_image_up
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        b = rng.normal(size=3)
+        b /= np.linalg.norm(b)
+        up = rng.normal(size=3)
+        roll = roll_for_image_up(b, up)
+        proj = Projector(1000.0, (101, 101), (1.0, 1.0), tracker_from_source=np.eye(4))
+        from carmnav.geometry import make_transform
+
+        proj = proj.with_pose(make_transform(beam_frame(b, roll), [0, 0, 0]))
+        c = 500 * b
+        above = proj.project([c + 20 * up / np.linalg.norm(up)])[0]
+        centre = proj.project([c])[0]
+        # straight up in the image: smaller row, same column
+        assert above[1] < centre[1] - 1
+        assert abs(above[0] - centre[0]) < 1e-6
+    with pytest.raises(PlanningError, match="parallel"):
+        roll_for_image_up([0, 0, 1], [0, 0, 2])

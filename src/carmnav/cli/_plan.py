@@ -55,6 +55,9 @@ def register(app: typer.Typer) -> None:
         margin_mm: float = typer.Option(20.0, help="Hands must stay this far outside the X-ray cone."),
         max_shift_deg: float = typer.Option(10.0, help="Largest tilt of the beam off the wanted direction."),
         method: str = typer.Option("optimal", help="optimal (default) or paper (Algorithm 1)."),
+        cone: str = typer.Option("rectangular", help="X-ray cone: rectangular (flat panel) or circular "
+                                 "(image intensifier)."),
+        image_up: str = typer.Option("superior", help="Anatomical direction at the top of the image."),
         device: str = typer.Option(None, help="Device profile name or TOML path, e.g. arcadis-varic."),
         tracker_from_base: Path = typer.Option(None, "--tracker-from-base", help="Transform file base -> "
                                                "tracker: where the C-arm's base frame 0 stands (with --device)."),
@@ -118,11 +121,12 @@ def register(app: typer.Typer) -> None:
                 raise InputError(f"--table must be xmin,ymin,zmin,xmax,ymax,zmax in mm, got {table!r}")
             extra["table"] = Table(tb[:3], tb[3:])
         req = request_for_roi(
-            lm, roi, t_ct, projector, view=view, hands=[_parse_hand(h, i) for i, h in enumerate(hand)],
+            lm, roi, t_ct, projector, view=view, image_up=image_up,
+            hands=[_parse_hand(h, i) for i, h in enumerate(hand)],
             near_mm=near_mm, far_mm=far_mm, margin_mm=margin_mm, max_shift_rad=np.deg2rad(max_shift_deg),
             device=dev, current_q=q_now, tracker_from_base=t_base, reach=reach if dev else "none", **view_kw, **extra,
         )
-        result = run_plan(req, method=method)
+        result = run_plan(req, method=method, cone=cone)
         write_plan(out, result)
         typer.echo(f"{result.method} plan ({result.mode}): source at distance {result.distance_mm:.1f} mm, tilt "
                    f"{np.degrees(result.tilt_rad):.2f} deg, cost {result.cost['total']:.4f} -> {out}")
@@ -130,7 +134,7 @@ def register(app: typer.Typer) -> None:
             from carmnav.ct import atomic_write
             from carmnav.planning import plan_figure
 
-            png = plan_figure(result, req)
+            png = plan_figure(result, req, cone=cone)
             atomic_write(figure, lambda p: p.write_bytes(png), suffix=".png")
         if preview:
             from carmnav.drr import render

@@ -42,7 +42,8 @@ def run(ctx: DemoContext) -> StageResult:
                   table=Table(room.table_min_mm, room.table_max_mm), near_mm=300.0, far_mm=450.0, device=device,
                   tracker_from_base=t_base, current_q=device.home)
     req = request_for_roi(ph.labels, ROI, t_ct, device.projector(np.eye(4)), view="ap", **common)
-    plans = {m: plan_view(req, method=m) for m in ("paper", "optimal")}
+    # the Arcadis Varic images through a round image intensifier: a circular cone
+    plans = {m: plan_view(req, method=m, cone="circular") for m in ("paper", "optimal")}
     best = plans["optimal"]
     unc = None
     if "tracker_from_ct_cov" in ctx.state:
@@ -77,12 +78,13 @@ def run(ctx: DemoContext) -> StageResult:
     section = Section(
         "Reference-pose planning",
         text=(f"AP view of {ROI}: beam through its centre along its anatomical AP axis, source distance in [300, "
-              "450] mm, the surgeon's hand and forearm (a 40 mm capsule) at least 20 mm outside the X-ray cone, the "
+              "450] mm, head at the top of the image, the surgeon's hand and forearm (a 40 mm capsule) at least 20 mm "
+              "outside the X-ray cone (circular: an image intensifier), the "
               "tube and detector housings clear of the skin and the table, reachable by the Arcadis Varic model. "
               "The paper's Algorithm 1 and the default constrained optimisation, side by side."),
         tables=[("plans", table)],
         figures=[(f"{m} method: the plane of the hand and the beam (cone, candidates, chosen source)",
-                  plan_figure(p, req)) for m, p in plans.items()]
+                  plan_figure(p, req, cone="circular")) for m, p in plans.items()]
         + [("Preview: the DRR the optimal plan will give", image_panel([("planned view", preview)]))],
     )
     ctx.state["plan"] = best

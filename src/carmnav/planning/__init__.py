@@ -10,7 +10,7 @@ from carmnav.planning._plan import METHODS, Plan, plan_view
 from carmnav.planning._request import Hand, PlanningError, PlanRequest, Table
 from carmnav.planning._roi_request import request_for_roi, surface_from_mesh
 from carmnav.planning._uncertainty import plan_uncertainty
-from carmnav.planning._views import VIEW_KINDS, anatomical_axes, view_direction
+from carmnav.planning._views import VIEW_KINDS, anatomical_axes, roll_for_image_up, view_direction
 
 __all__ = [
     "METHODS",
@@ -26,6 +26,7 @@ __all__ = [
     "plan_uncertainty",
     "plan_view",
     "request_for_roi",
+    "roll_for_image_up",
     "surface_from_mesh",
     "view_direction",
     "write_plan",

@@ -54,9 +54,10 @@ class Plan:
     trace: dict = field(default_factory=dict)
 
 
-def _hard_constraints(request: PlanRequest, cand: Candidates, need_collisions: bool = True, exact: bool = False):
+def _hard_constraints(request: PlanRequest, cand: Candidates, shape: dict, need_collisions: bool = True,
+                      exact: bool = False):
     """Boolean feasibility (M,), per-constraint margins (name -> (M,) mm, >= 0 satisfied), and clearances."""
-    hands = evaluate_hands(request, cand)
+    hands = evaluate_hands(request, cand, shape)
     margins = {f"hand_{h}": hands[:, h] - request.margin_mm for h in range(hands.shape[1])}
     clear = {f"hand_{h}": hands[:, h] for h in range(hands.shape[1])}
     if need_collisions:
@@ -139,7 +140,7 @@ def _paper(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
 
     def translation(tilt, azimuth):
         cand = make_candidates(request, dists, tilt, azimuth, request.roll_rad)
-        ok, margins, _ = _hard_constraints(request, cand)
+        ok, margins, _ = _hard_constraints(request, cand, shape)
         trace.append((cand, ok))
         for k, v in _count_rejections(margins, ok).items():
             rejected[k] = rejected.get(k, 0) + v
@@ -162,7 +163,7 @@ def _paper(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
     # The plane of the most violating hand and the axis; "away" is the azimuth (of the two in that plane) along
     # which a small tilt increases that hand's clearance.
     far = make_candidates(request, request.far_mm, 0.0, 0.0, request.roll_rad)
-    worst = int(np.argmin(evaluate_hands(request, far)[0]))
+    worst = int(np.argmin(evaluate_hands(request, far, shape)[0]))
     h = request.hands[worst].samples().mean(axis=0) - request.roi_centre_mm
     from carmnav.planning._candidates import _perp_basis
 
@@ -174,7 +175,7 @@ def _paper(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
     az_towards = np.arctan2(h_perp @ e2, h_perp @ e1)
     probe = make_candidates(request, request.far_mm, _ANGLE_STEP_RAD, np.array([az_towards, az_towards + np.pi]),
                             request.roll_rad)
-    c_probe = evaluate_hands(request, probe)[:, worst]
+    c_probe = evaluate_hands(request, probe, shape)[:, worst]
     azimuth = az_towards if c_probe[0] > c_probe[1] else az_towards + np.pi
     n_steps = int(np.floor(request.max_shift_rad / _ANGLE_STEP_RAD + 1e-9))
     for k in range(1, n_steps + 1):
@@ -195,7 +196,7 @@ def _optimal(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
     worse on the cost."""
     ideal = make_candidates(request, request.far_mm, 0.0, 0.0, request.roll_rad)
     # the unconstrained optimum (cost 0): far point on the wanted beam
-    if _hard_constraints(request, ideal)[0][0] and _reachable(request, ideal):
+    if _hard_constraints(request, ideal, shape)[0][0] and _reachable(request, ideal):
         return ideal, "optimal", {"rejected": {}, "trace": [(ideal, np.ones(1, bool))]}
     dists = _distances(request, 4 * _DIST_STEP_MM)
     n_rings = max(1, int(np.ceil(request.max_shift_rad / np.deg2rad(1.5))))
@@ -222,7 +223,7 @@ def _optimal(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
     for start in range(0, len(order), 512):
         idx = order[start:start + 512]
         sub = cand.take(idx)
-        ok, margins, _ = _hard_constraints(request, sub)
+        ok, margins, _ = _hard_constraints(request, sub, shape)
         for k, v in _count_rejections(margins, ok).items():
             if not k.startswith("hand"):
                 rejected[k] = rejected.get(k, 0) + v
@@ -242,7 +243,7 @@ def _optimal(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
     if chosen is None and paper is None:
         if rejected.get("unreachable"):
             raise _Unreachable
-        _, margins, _ = _hard_constraints(request, cand.take(np.argsort(-hands.min(axis=1))[:64]
+        _, margins, _ = _hard_constraints(request, shape=shape, cand=cand.take(np.argsort(-hands.min(axis=1))[:64]
                                                              if hands.shape[1] else np.arange(min(64, len(cand)))))
         name, m = _worst_violation(margins)
         raise PlanningError(f"no pose within {np.degrees(request.max_shift_rad):.0f} deg and "
@@ -296,7 +297,7 @@ def _refine(request, best: Candidates, shape) -> Candidates:
     except (ValueError, np.linalg.LinAlgError):
         return best
     cand = build(res.x)
-    ok, _, _ = _hard_constraints(request, cand)
+    ok, _, _ = _hard_constraints(request, cand, shape)
     better = costs(request, cand)["total"][0] < costs(request, best)["total"][0] - 1e-9
     if ok[0] and better and _reachable(request, cand):
         return cand
@@ -322,7 +323,7 @@ def plan_view(request: PlanRequest, method: str = "optimal", cone: str = "rectan
         chosen, mode, info = (_paper if method == "paper" else _optimal)(request, shape)
     except _Unreachable:
         raise _unreachable_error(request) from None
-    ok, margins, clear = _hard_constraints(request, chosen, exact=True)
+    ok, margins, clear = _hard_constraints(request, chosen, shape, exact=True)
     if not ok[0]:  # pragma: no cover - both methods only return feasible candidates
         raise AssertionError("planner returned an infeasible pose")
     c = {k: float(v[0]) for k, v in costs(request, chosen).items()}

@@ -12,7 +12,7 @@ import numpy as np
 
 from carmnav.planning._request import PlanningError
 
-__all__ = ["VIEW_KINDS", "anatomical_axes", "view_direction"]
+__all__ = ["VIEW_KINDS", "anatomical_axes", "roll_for_image_up", "view_direction"]
 
 VIEW_KINDS = ("normal", "ap", "lateral", "oblique", "bullseye", "needle_progression")
 _RAS = np.eye(3)
@@ -90,3 +90,19 @@ def view_direction(kind: str, axes_ct: np.ndarray | None = None, *, normal_ct=No
 def _rotate(v, axis, angle):
     axis = axis / np.linalg.norm(axis)
     return v * np.cos(angle) + np.cross(axis, v) * np.sin(angle) + axis * (axis @ v) * (1 - np.cos(angle))
+
+
+def roll_for_image_up(beam_direction, up_direction) -> float:
+    """Image roll (rad, the convention of :func:`carmnav.geometry.beam_frame`) that puts ``up_direction`` (same
+    frame as the beam) at the top of the image: image rows (+v, source +y) then run opposite to it.
+
+    Raises :class:`PlanningError` when ``up_direction`` is parallel to the beam (no "up" in that image)."""
+    from carmnav.geometry import beam_frame
+
+    b = _unit(beam_direction, "beam direction")
+    up = _unit(up_direction, "image up direction")
+    down = -(up - (up @ b) * b)
+    if np.linalg.norm(down) < 1e-6:
+        raise PlanningError("the image-up direction is parallel to the beam; choose another one")
+    d = beam_frame(b, 0.0).T @ down
+    return float(np.arctan2(-d[0], d[1]))
