@@ -268,6 +268,9 @@ def register_once(
     ncc_threshold: float | None = None,
     similarity_threshold: float | None = None,
     scatter: bool = True,
+    scatter_sigma_mm: float = 30.0,
+    scatter_sigma_fine_mm: float = 5.0,
+    refine_max_mm: float = 3.0,
     seed: int = 0,
 ) -> Result:
     """One registration run: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
@@ -296,6 +299,10 @@ def register_once(
         of one vertebra cannot explain the whole X-ray).
     similarity_threshold : the verdict on the optimised metric (mean over views). Default 0.8 for "gc" without a
         mask (wrong optima on the chest CT ended at 0.63-0.74, right ones at about 0.97), else none.
+    scatter : model a smooth scatter field per view (``exp(-xray) ~ g (exp(-drr) + S)``), fitted before and after
+        each local stage; ``scatter_sigma_mm`` its smoothing at coarse levels, ``scatter_sigma_fine_mm`` at the
+        finest (detector mm; 0: no narrow round). ``refine_max_mm``: the narrow round is undone if it moves
+        a corner of the target box by more than this.
     seed : CMA-ES seed (the result is deterministic for a given seed).
     """
     t0 = time.perf_counter()
@@ -380,10 +387,17 @@ def register_once(
             z = zero
         stage_trace: list = []
         it = 0
-        # Alternate: scatter field at the current pose, then the pose for that field (twice when modelled).
-        for _round in range(2 if scatter else 1):
-            if scatter:
-                st.fit_scatter(lift(z)[0])
+        # Alternate: scatter field at the current pose, then the pose for that field. The field is smoothed
+        # widely first (it must not absorb misregistration); at the finest level a last round with a narrow
+        # field removes the depth bias a wide one leaves for a single view (about 1.5 mm on the chest CT). That
+        # round is kept only if it moves the target box by less than ``refine_max_mm``.
+        sigmas = [scatter_sigma_mm, scatter_sigma_mm] if scatter else [None]
+        if scatter and k == n_stages - 1 and scatter_sigma_fine_mm:
+            sigmas.append(scatter_sigma_fine_mm)
+        for sig in sigmas:
+            z_before, c_before, last_before = z, None, last
+            if sig is not None:
+                st.fit_scatter(lift(z)[0], sigma_mm=sig)
             if metric.has_residual:
                 z, c, n_it, last = levenberg_marquardt(lambda z, st=st: st.residual(lift(z)), z, h=h_z, lower=-inf,
                                                        upper=inf, max_iterations=max_iterations, tol=0.05 * px,
@@ -393,6 +407,14 @@ def register_once(
                                    max_iterations=2 * max_iterations, trace=stage_trace)
                 last = None
             it += n_it
+            if sig is not None and sig == scatter_sigma_fine_mm and len(sigmas) == 3:
+                pa, pb = st.poses(np.concatenate([lift(z_before), lift(z)]))
+                moved = np.linalg.norm(to_tracker(pa, box_ct) - to_tracker(pb, box_ct), axis=1).max()
+                if moved > refine_max_mm:
+                    z, last = z_before, last_before
+                    st.fit_scatter(lift(z)[0], sigma_mm=scatter_sigma_mm)
+                    c = float(st.cost(lift(z))[0])
+                    del c_before
         if m < 6:
             last = None
         s = lift(z)[0]
