@@ -145,8 +145,9 @@ def main():
         print(f"# pinocchio not available ({e})")
 
     # --- 5-DoF closed form (base fixed at each target's own base) ------------------------------------------
-    ok5 = 0
-    ts5, tk5 = [], []
+    ok5 = okw = 0
+    ts5, tk5, tw5 = [], [], []
+    ws = dev.workspace()
     for q, t in zip(qs, poses, strict=True):
         p, b = t[:3, 3].copy(), t[:3, 2].copy()
         cur = dev.home.copy()
@@ -160,7 +161,13 @@ def main():
         for _ in range(5):
             K.beam_ik_fixed(p, b, qb, dev.params, dev.lower, dev.upper, 0.0)
         tk5.append((time.perf_counter() - t0) / 5)
-    res = {"5dof_api": (np.median(ts5), ok5 / n), "5dof_kernel": (np.median(tk5), None)}
+        t0 = time.perf_counter()
+        for _ in range(5):
+            qw = ws.ik_beam_fixed(p, b, cur)
+        tw5.append((time.perf_counter() - t0) / 5)
+        okw += qw is not None and _ok(dev, qw, p, b)
+    res = {"5dof_api": (np.median(ts5), ok5 / n), "5dof_kernel": (np.median(tk5), None),
+           "5dof_ws": (np.median(tw5), okw / n)}
 
     # --- 8-DoF -------------------------------------------------------------------------------------------
     ok8 = 0
@@ -222,6 +229,8 @@ def main():
         print(f"| {label} | {ours_t * 1e3:.3f} ms, {ours_s * 100:.1f}% | {th} | success: 0.01 mm, 0.001 rad, "
               "in limits |")
     print(f"| IK 5-DoF kernel only (all branches) | {res['5dof_kernel'][0] * 1e6:.2f} us | | beam_ik_fixed |")
+    print(f"| IK 5-DoF Workspace.ik_beam_fixed (best branch, no alloc) | {res['5dof_ws'][0] * 1e6:.2f} us, "
+          f"{res['5dof_ws'][1] * 100:.1f}% | | one compiled call |")
     print(f"| IK 8-DoF CLIK (seeded by default) | {res['8dof_clik'][0] * 1e3:.3f} ms, "
           f"{res['8dof_clik'][1] * 100:.1f}% | | first 200 targets |")
     sys.stdout.flush()

@@ -251,3 +251,24 @@ def test_bad_targets():
     r1 = ik_beam(dev, t[:3, 3], 5.0 * t[:3, 2])
     r2 = ik_beam(dev, t[:3, 3], t[:3, 2])
     assert r1.reachable and np.allclose(r1.q, r2.q)
+
+
+def test_workspace_fast_path_matches_ik_beam():
+    """Workspace.ik_beam_fixed returns the same best branch as the checked ik_beam, or None when it has none."""
+    from carmnav.kinematics import ik_beam, load_device, random_configuration
+
+    dev = load_device("arcadis-varic")
+    ws = dev.workspace()
+    rng = np.random.default_rng(11)
+    qs = random_configuration(dev, rng, 60)
+    for q in qs:
+        t = dev.fk(q)
+        cur = np.concatenate([q[:3], dev.home[3:]])
+        p, b = t[:3, 3].copy(), t[:3, 2].copy()
+        fast = ws.ik_beam_fixed(p, b, cur)
+        ref = ik_beam(dev, p, b, base="fixed", current=cur)
+        assert fast is not None and ref.reachable
+        assert np.allclose(fast, ref.q, atol=1e-12)
+    # a target out of reach: no branch inside the limits
+    far = dev.fk(dev.home)
+    assert ws.ik_beam_fixed(far[:3, 3] + [0, 0, 5000.0], far[:3, 2].copy(), dev.home.copy()) is None

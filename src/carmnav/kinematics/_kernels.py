@@ -809,6 +809,21 @@ def rank_solutions(qs, ae, cur, lower, upper, roll_tol):
 
 
 @njit(cache=True)
+def beam_ik_fixed_best(p_base, b_base, cur, prm, lower, upper, out):
+    """The best base-fixed branch inside the limits (the first of :func:`rank_solutions`) written into ``out``
+    (8,); returns False (``out`` untouched) when no branch is inside the limits. One compiled call."""
+    qs, _, ae = beam_ik_fixed(p_base, b_base, cur[:3].copy(), prm, lower, upper, cur[6])
+    if qs.shape[0] == 0:
+        return False
+    within, order = rank_solutions(qs, ae, cur, lower, upper, 1e-6)
+    i = order[0]
+    if not within[i]:
+        return False
+    out[:] = qs[i]
+    return True
+
+
+@njit(cache=True)
 def check_inputs(p, b, cur, lower, upper):
     """Validation of an IK call in one pass: returns (code, unit beam). code 0 ok, 1 position not finite,
     2 beam zero or not finite, 3 current not finite, 4 current outside the limits (tolerance 1e-6)."""

@@ -140,6 +140,7 @@ class Workspace:
         self.device = device
         self.pose = np.empty((4, 4))
         self.jac = np.empty((6, 8))
+        self.q = np.empty(8)
 
     def fk(self, q) -> np.ndarray:
         K.fk_into(q, self.device.params, self.pose)
@@ -148,6 +149,15 @@ class Workspace:
     def jacobian(self, q) -> np.ndarray:
         K.jac_into(q, self.device.params, self.jac)
         return self.jac
+
+    def ik_beam_fixed(self, p_base, b_base, current) -> np.ndarray | None:
+        """Fast path of ``ik_beam(..., base="fixed")``: the best closed-form q (8,) inside the limits for the beam
+        target (source p_base (3,) mm, unit beam b_base (3,), base frame) with the base joints of ``current``
+        (8,), or None when no branch is inside the limits. The q is this workspace's buffer (valid until the
+        next call). No input checks and no result object: float64 arrays in, as the kernels take them (use
+        :func:`ik_beam` for checked input, residuals and moves)."""
+        d = self.device
+        return self.q if K.beam_ik_fixed_best(p_base, b_base, current, d.params, d.lower, d.upper, self.q) else None
 
 
 def _check_q(q) -> np.ndarray:
