@@ -65,7 +65,7 @@ def write_dicom(path: Path, image: np.ndarray, projector: Projector, description
 def write_rendered(out: Path, image: np.ndarray, projector: Projector, values: str = "line_integral",
                    **extra) -> tuple[Path, Path]:
     """Write ``image`` (rows, cols) to ``out`` (format by suffix) and its JSON sidecar; returns both paths."""
-    from carmnav.io import write_image, write_json
+    from carmnav.io import geometry_dict, write_image, write_json
 
     out = Path(out)
     sfx = out.suffix.lower()
@@ -80,14 +80,5 @@ def write_rendered(out: Path, image: np.ndarray, projector: Projector, values: s
         extra = {**extra, "png_window": list(window)}
     else:
         write_image(out, img)
-    side = write_json(sidecar_path(out), {
-        "image": out.name,
-        "values": values,
-        "tracker_from_source": projector.tracker_from_source,
-        "sdd_mm": projector.sdd_mm,
-        "size_px": list(projector.size_px),
-        "pixel_spacing_mm": list(projector.pixel_spacing_mm),
-        "principal_point_px": list(projector.principal_point_px),
-        **extra,
-    })
+    side = write_json(sidecar_path(out), {"image": out.name, "values": values, **geometry_dict(projector), **extra})
     return out, Path(side)

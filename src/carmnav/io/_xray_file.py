@@ -12,7 +12,7 @@ from carmnav.geometry import Projector
 from carmnav.io._json import read_json, write_json
 from carmnav.io._transform_file import parse_matrix
 
-__all__ = ["XRay", "read_xray", "write_xray", "read_image", "write_image"]
+__all__ = ["XRay", "geometry_dict", "read_xray", "write_xray", "read_image", "write_image"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,13 +131,15 @@ def write_xray(json_path, image: np.ndarray, projector: Projector, values: str =
     json_path = Path(json_path)
     image_name = image_name or (json_path.stem + ".npy")
     write_image(json_path.parent / image_name, image)
-    return write_json(json_path, {
-        "image": image_name,
-        "values": values,
+    return write_json(json_path, {"image": image_name, "values": values, **geometry_dict(projector), **extra})
+
+
+def geometry_dict(projector: Projector) -> dict:
+    """The geometry keys of an X-ray file (docs/conventions.md) for ``projector``."""
+    return {
         "tracker_from_source": projector.tracker_from_source,
         "sdd_mm": projector.sdd_mm,
         "size_px": list(projector.size_px),
         "pixel_spacing_mm": list(projector.pixel_spacing_mm),
         "principal_point_px": list(projector.principal_point_px),
-        **extra,
-    })
+    }
