@@ -412,9 +412,11 @@ def register_once(
                 moved = np.linalg.norm(to_tracker(pa, box_ct) - to_tracker(pb, box_ct), axis=1).max()
                 if moved > refine_max_mm:
                     z, last = z_before, last_before
-                    st.fit_scatter(lift(z)[0], sigma_mm=scatter_sigma_mm)
-                    c = float(st.cost(lift(z))[0])
                     del c_before
+        if len(sigmas) == 3:
+            # The verdict is judged with the wide field: a narrow one also explains part of a misregistration.
+            st.fit_scatter(lift(z)[0], sigma_mm=scatter_sigma_mm)
+            c = float(st.cost(lift(z))[0])
         if m < 6:
             last = None
         s = lift(z)[0]
