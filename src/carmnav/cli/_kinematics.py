@@ -1,5 +1,5 @@
 """``carmnav fk`` and ``carmnav ik``: forward and inverse kinematics of a device profile, JSON in and out
-(docs/cli_kinematics.md)."""
+(docs/cli.md)."""
 
 from __future__ import annotations
 

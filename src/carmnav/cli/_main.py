@@ -13,11 +13,11 @@ from carmnav.errors import InputError
 COMMAND_MODULES = (
     "carmnav.cli._info",
     "carmnav.cli._phantom",
-    "carmnav.cli._demo",
+    "carmnav.cli._drr",
     "carmnav.cli._register",
     "carmnav.cli._kinematics",
     "carmnav.cli._plan",
-    "carmnav.cli._drr",
+    "carmnav.cli._demo",
 )
 
 app = typer.Typer(

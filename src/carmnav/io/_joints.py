@@ -1,4 +1,4 @@
-"""Joint configuration and IK target files (docs/cli_kinematics.md, ../shared/CONVENTIONS.md).
+"""Joint configuration and IK target files (docs/cli.md, ../shared/CONVENTIONS.md).
 
 Joint configuration: ``{"version": 1, "device": "arcadis-varic", "joints": {"base_x_mm": 0, ...,
 "orbital_deg": 0}}``. IK target (base frame unless "frame" says otherwise; only "base" is accepted here):
