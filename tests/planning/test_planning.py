@@ -292,3 +292,17 @@ def test_roll_for_image_up_puts_that_direction_at_the_top():
         assert abs(above[0] - centre[0]) < 1e-6
     with pytest.raises(PlanningError, match="parallel"):
         roll_for_image_up([0, 0, 1], [0, 0, 2])
+
+
+def test_field_mask_is_the_cone_section():
+    from carmnav.planning._clearance import field_mask
+
+    proj = Projector(1000.0, (64, 80), (1.0, 1.0), tracker_from_source=np.eye(4))
+    m = field_mask(proj, "circular")
+    assert field_mask(proj, "rectangular").all()
+    # a pixel is in the disc iff its ray lies inside the circular cone
+    cone = XRayCone.from_projector(proj, "circular")
+    pts = proj.pixel_to_detector(proj.pixel_grid().reshape(-1, 2)) * 0.5  # halfway along each ray
+    inside = cone.signed_distance(pts) <= 0
+    assert np.array_equal(m.ravel(), inside)
+    assert 0.5 < m.mean() < 0.7  # pi r^2 / (64 * 80) with r = 32

@@ -143,5 +143,8 @@ def register(app: typer.Typer) -> None:
             vol = load_volume(ct_path)
             proj = result.projector
             factor = max(1, int(np.ceil(max(proj.size_px) / 512)))
-            image = render(vol, t_ct, proj.downsampled(factor) if factor > 1 else proj)
+            from carmnav.planning._clearance import field_mask
+
+            proj = proj.downsampled(factor) if factor > 1 else proj
+            image = np.where(field_mask(proj, cone), render(vol, t_ct, proj), 0.0)
             write_image(preview, image if preview.suffix.lower() != ".png" else 1 - np.exp(-image))

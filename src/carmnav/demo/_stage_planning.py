@@ -54,7 +54,9 @@ def run(ctx: DemoContext) -> StageResult:
     write_plan(out / "plan.json", best, unc)
     write_plan(out / "plan_paper.json", plans["paper"])
     proj = best.projector.downsampled(4 if ctx.quick else 2)
-    preview = render(ph.volume, room.tracker_from_ct, proj)
+    from carmnav.planning._clearance import field_mask
+
+    preview = np.where(field_mask(proj, "circular"), render(ph.volume, room.tracker_from_ct, proj), 0.0)
     results = {
         "roi": ROI,
         "plan_file": "planning/plan.json",

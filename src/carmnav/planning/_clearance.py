@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cone_signed_distance", "hand_clearance", "collision_clearances", "cone_shape"]
+__all__ = ["cone_signed_distance", "hand_clearance", "collision_clearances", "cone_shape", "field_mask"]
 
 
 def cone_shape(projector, shape: str = "rectangular", radius_mm: float | None = None) -> dict:
@@ -19,6 +19,17 @@ def cone_shape(projector, shape: str = "rectangular", radius_mm: float | None = 
         return {"kind": "circular", "radius": float(r), "sdd": sdd}
     x0, x1, y0, y1 = projector.detector_extent_mm
     return {"kind": "rectangular", "corners": np.array([[x0, y0, sdd], [x1, y0, sdd], [x1, y1, sdd], [x0, y1, sdd]])}
+
+
+def field_mask(projector, shape: str = "rectangular", radius_mm: float | None = None) -> np.ndarray:
+    """Boolean (rows, cols): the pixels inside the cone's field (all of them for a rectangular cone; the disc of
+    an image intensifier for a circular one)."""
+    if shape != "circular":
+        return np.ones(projector.size_px, dtype=bool)
+    r = cone_shape(projector, "circular", radius_mm)["radius"]
+    grid = projector.pixel_grid().reshape(-1, 2)
+    xy = projector.pixel_to_detector_source(grid)[:, :2]
+    return (np.hypot(xy[:, 0], xy[:, 1]) <= r).reshape(projector.size_px)
 
 
 def _dist_to_rays(p, e):
