@@ -29,6 +29,7 @@ from carmnav.ct import load_labels, load_volume
 from carmnav.drr import render
 from carmnav.geometry import from_rotvec
 from carmnav.registration import carm_view, evaluate, perturb, prepared_volume, register, simulate_views
+from carmnav.registration._pose import offset_params
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "chest-ct"
 
@@ -81,13 +82,43 @@ def run_scene(name, vol, lab, mask, args, out_rows, curves):
                       max_translation_mm=args.max_translation_mm, max_rotation_deg=args.max_rotation_deg,
                       seed=args.seed, xrays=xrays, progress=progress)
         s = ev.summary()
+        cal = calibration(ev, truth, projectors[0].beam_direction)
         out_rows.append({"scene": label, **{k: v for k, v in s.items() if k != "capture_range"},
-                         "simulation_s": t_sim})
+                         "simulation_s": t_sim, **cal})
         curves[label] = s["capture_range"]
         print(f"{label}: success {s['success_rate']:.0%}, median mTRE {s['median_mtre_mm']:.3f} mm, "
               f"median time {s['median_time_s']:.2f} s", flush=True)
         if args.peer_cases and nv == 1 and name.startswith("chest"):
             out_rows.extend(run_peer(ev, args, dv, truth, projectors[0], li[0], pts))
+
+
+def calibration(ev, truth, beam):
+    """Covariance check over the cases whose verdict passed with a reliable depth: actual / predicted std of the
+    error about the target centre (RMS over cases of the error component against RMS of its predicted 1-sigma),
+    for the 3 rotations (rad), the 3 translations (mm) and the depth along the first view's beam; and the
+    failures (mTRE >= 1 mm) flagged by ``depth_reliable`` among those the verdict passed."""
+    errs, sds, dep_e, dep_s, raw = [], [], [], [], []
+    for r in ev.results:
+        if not r.converged or not r.depth_reliable or r.covariance_centre is None:
+            continue
+        xi = offset_params(truth, r.tracker_from_ct, r.centre_tracker)
+        errs.append(xi)
+        sds.append(np.sqrt(np.diag(r.covariance_centre)))
+        raw.append(sds[-1] / np.sqrt(r.covariance_factor))
+        dep_e.append(xi[3:] @ beam)
+        dep_s.append(np.sqrt(beam @ r.covariance_centre[3:, 3:] @ beam))
+    if not errs:
+        return {}
+    ratio = np.sqrt(np.mean(np.square(errs), axis=0)) / np.sqrt(np.mean(np.square(sds), axis=0))
+    ratio_raw = np.sqrt(np.mean(np.square(errs), axis=0)) / np.sqrt(np.mean(np.square(raw), axis=0))
+    rel = np.array([r.depth_reliable for r in ev.results])
+    conv = ev.converged
+    return {"std_ratio": ratio.tolist(), "std_ratio_median": float(np.median(ratio)),
+            "std_ratio_unscaled_median": float(np.median(ratio_raw)),
+            "std_ratio_depth": float(np.sqrt(np.mean(np.square(dep_e))) / np.sqrt(np.mean(np.square(dep_s)))),
+            "failures_depth_flagged": int(np.sum(~ev.success & conv & ~rel)),
+            "successes_depth_flagged": int(np.sum(ev.success & ~rel)),
+            "median_covariance_factor": float(np.median([r.covariance_factor for r in ev.results]))}
 
 
 def run_peer(ev, args, dv, truth, projector, li, pts):
@@ -165,11 +196,16 @@ def main():
         elif sc == "phantom":
             run_scene(*phantom_scene(), args, rows, curves)
     print(f"\n{'scene':<34} {'n':>3} {'success':>8} {'median mTRE':>12} {'p90 mTRE':>9} {'median t':>9} "
-          f"{'flagged':>8} {'unflagged':>9}")
+          f"{'flagged':>8} {'unflagged':>9} {'depth-flag':>10} {'ok-flag':>7} {'sd ratio':>8} {'depth':>6} {'F':>5}")
     for r in rows:
         print(f"{r['scene']:<34} {r['n']:>3} {r['success_rate']:>8.0%} {r['median_mtre_mm']:>9.3f} mm "
               f"{r.get('p90_mtre_mm', float('nan')):>6.2f} mm {r['median_time_s']:>7.2f} s "
-              f"{r.get('failures_flagged', ''):>8} {r.get('failures_unflagged', ''):>9}")
+              f"{r.get('failures_flagged', ''):>8} {r.get('failures_unflagged', ''):>9} "
+              f"{r.get('failures_depth_flagged', ''):>10} {r.get('successes_depth_flagged', ''):>7} "
+              f"{r.get('std_ratio_median', float('nan')):>8.2f} "
+              f"{r.get('std_ratio_unscaled_median', float('nan')):>8.2f} "
+              f"{r.get('std_ratio_depth', float('nan')):>6.2f} "
+              f"{r.get('median_covariance_factor', float('nan')):>5.1f}")
     print("\ncapture range (success rate by initial mTRE):")
     for label, c in curves.items():
         print(f"  {label}: " + ", ".join(f"[{b['lo_mm']:.0f},{b['hi_mm']:.0f}) mm: "

@@ -4,11 +4,13 @@ import pytest
 from carmnav.errors import GeometryError, InputError
 from carmnav.geometry import Projector
 from carmnav.registration import (
+    carm_view,
     evaluate,
     mtre,
     perturb,
     prepared_volume,
     register,
+    simulate_views,
 )
 
 OFFSET = np.r_[np.deg2rad([2.0, -3.0, 2.5]), 6.0, -4.0, 5.0]  # 4.5 deg, 8.8 mm about the target
@@ -139,3 +141,24 @@ def test_pose_at_bound_is_reported(scene):
                    global_search=False)
     assert not res.converged
     assert "bound" in res.message
+
+
+def test_single_view_depth_flag_on_a_depth_ambiguous_view(scene, runs):
+    # A near-parallel view (source 20 m away): magnification no longer changes with depth, so one view cannot
+    # see depth at all. Start 4 mm off along the beam only: the result must say its depth is unreliable.
+    _, single, biplane = runs
+    far = carm_view(scene.centre_tracker, sad_mm=20000.0, sdd_mm=20400.0, size_px=(128, 128),
+                    pixel_spacing_mm=(1.6, 1.6))
+    xr = simulate_views(scene.phantom.volume, scene.truth, [far], seed=1)
+    beam = far.beam_direction
+    init = perturb(scene.truth, np.r_[0.0, 0.0, 0.0, 4.0 * beam], scene.centre_tracker)
+    res = register(prepared_volume(scene.phantom.volume), xr, init, roi=scene.roi)
+    assert not res.depth_reliable
+    assert "depth along the beam unreliable" in res.message
+    assert res.to_json()["depth_reliable"] is False
+    # The ordinary single view (source 600 mm) sees depth as magnification: a far smaller depth std.
+    assert single.depth_std_mm is not None
+    assert res.depth_std_mm is None or res.depth_std_mm > 5 * single.depth_std_mm
+    # Biplane pins depth: no depth flag; its covariance is scaled by the residual's autocorrelation (F >= 1).
+    assert biplane.depth_reliable and biplane.depth_std_mm is None
+    assert single.covariance_factor >= 1.0 and biplane.covariance_factor >= 1.0

@@ -24,6 +24,7 @@ from carmnav.ct import LabelMap, Volume
 from carmnav.drr import MAX_LEVEL, DRRVolume, prepare, render
 from carmnav.errors import GeometryError, InputError
 from carmnav.geometry import check_rigid
+from carmnav.registration._covariance import residual_autocorrelation_factor
 from carmnav.registration._metrics import Metric, get_metric
 from carmnav.registration._optimise import cma_es, fd_jacobian, lbfgs, levenberg_marquardt
 from carmnav.registration._pose import cov_about_origin, offset_params, perturb_batch
@@ -69,6 +70,10 @@ class Result:
     levels: list = field(default_factory=list)
     low_similarity: bool = False
     attempts: int = 1
+    covariance_factor: float = 1.0
+    depth_std_mm: float | None = None
+    depth_reliable: bool = True
+    depth_search: dict | None = None
 
     def to_json(self) -> dict:
         """JSON-able summary (matrices as nested lists)."""
@@ -90,6 +95,10 @@ class Result:
             "offset_from_initial": None if self.offset_from_initial is None else self.offset_from_initial.tolist(),
             "levels": self.levels,
             "attempts": self.attempts,
+            "covariance_factor": self.covariance_factor,
+            "depth_std_mm": self.depth_std_mm,
+            "depth_reliable": bool(self.depth_reliable),
+            "depth_search": self.depth_search,
             "trace": self.trace,
         }
 
@@ -227,18 +236,32 @@ def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, 
     """Register ``volume`` to ``xrays``: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
 
     One run of the pipeline (see :func:`register_once` for every option); when its verdict fails on the
-    similarity, up to ``restarts`` more runs from the same start with another CMA-ES seed and a 1.5x wider
-    global step, keeping the best by similarity (``Result.attempts`` counts the runs; times add up).
+    similarity or (one view) its depth is flagged unreliable, one run without the global stage (local descent
+    from the start), then up to ``restarts`` more runs with another CMA-ES seed and a 1.5x wider global step, until
+    one passes; the best by similarity is kept (``Result.attempts`` counts the runs; times add up).
     """
     t0 = time.perf_counter()
     best = register_once(volume, xrays, initial_tracker_from_ct, **kwargs)
     attempts = 1
     seed = kwargs.pop("seed", 0)
     sigma = kwargs.pop("global_sigma_mm", 6.0)
-    while best.low_similarity and attempts <= restarts and kwargs.get("global_search", True):
-        res = register_once(volume, xrays, initial_tracker_from_ct, seed=seed + attempts,
-                            global_sigma_mm=sigma * 1.5 ** attempts, **kwargs)
+
+    def poor(r):
+        return r.low_similarity or not r.depth_reliable
+
+    if poor(best) and restarts > 0 and kwargs.get("global_search", True):
+        # First a local-only run: from a start that is already close the global stage can jump to a wrong optimum.
+        kw = {**kwargs, "global_search": False}
+        res = register_once(volume, xrays, initial_tracker_from_ct, seed=seed, global_sigma_mm=sigma, **kw)
         attempts += 1
+        if res.similarity > best.similarity:
+            best = res
+    k = 1
+    while poor(best) and k <= restarts and kwargs.get("global_search", True):
+        res = register_once(volume, xrays, initial_tracker_from_ct, seed=seed + k,
+                            global_sigma_mm=sigma * 1.5 ** k, **kwargs)
+        attempts += 1
+        k += 1
         if res.similarity > best.similarity:
             best = res
     best.attempts = attempts
@@ -271,6 +294,9 @@ def register_once(
     scatter_sigma_mm: float = 30.0,
     scatter_sigma_fine_mm: float = 5.0,
     refine_max_mm: float = 3.0,
+    depth_search_mm: float = 6.0,
+    depth_std_max_mm: float = 0.2,
+    depth_refine_iterations: int = 6,
     seed: int = 0,
 ) -> Result:
     """One registration run: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
@@ -436,22 +462,55 @@ def register_once(
                             "iterations": it, "renders": st.renders, "cost": c})
         final_stage = st
         final_s = s
+    depth = None
+    if len(views) == 1 and depth_search_mm > 0:
+        # Single view: depth along the beam is the flat direction. Search it in 1-D one pyramid level finer
+        # (magnification shows in twice as many pixels), then judge the result again at the finest LM level.
+        vls = [max(0, f - 1) for _, f in lv]
+        pose, depth = _depth_search(crops, vls, dv, metric, pose, centre_ct, radius,
+                                    scatter_sigma_fine_mm if scatter else None, depth_search_mm,
+                                    np.maximum(0.5 * h, 0.1), depth_refine_iterations)
+        st = _Stage(final_stage.views, dv, final_stage.vol_level, metric, pose,
+                    to_tracker(pose, centre_ct[None])[0], radius)
+        if scatter:
+            st.fit_scatter(np.zeros(6), sigma_mm=scatter_sigma_mm)
+        final_stage, final_s = st, np.zeros(6)
+        if metric.has_residual:
+            r, jac = fd_jacobian(st.residual, final_s, h)
+            c, last = 0.5 * float(r @ r), (jac, r)
+        else:
+            c, last = float(st.cost(final_s[None])[0]), None
+        x_fin = offset_params(pose, init, to_tracker(init, centre_ct[None])[0]) / st.scale
+        at_bound = bool(np.any(np.abs(x_fin) > 0.8 * upper))
     # Verdict and covariance at the finest level.
     ncc_views = final_stage.ncc(final_s)
     sim = float(1.0 - c) if metric.has_residual else float(-c)
-    if last is None:  # MI path: the NCC residual's Jacobian gives the covariance
+    cov_stage = final_stage
+    if depth is not None and "jac_r" in depth:
+        # The covariance at the level of the final estimate (the finer depth-refinement level), about the
+        # final pose (the Jacobian there is at the LM's final iterate).
+        jac, r = depth.pop("jac_r")
+        cov_stage = depth["stage"]
+        cov_stage = _Stage(cov_stage.views, dv, cov_stage.vol_level, metric, pose,
+                           to_tracker(pose, centre_ct[None])[0], radius)
+    elif last is None:  # MI path: the NCC residual's Jacobian gives the covariance
         r, jac = fd_jacobian(_ncc_stage(final_stage).residual, final_s, h)
     else:
         jac, r = last
+    if depth is not None:
+        depth.pop("stage", None)
+        depth.pop("s", None)
     n_res = max(r.size - 6, 1)
     s2 = float(r @ r) / n_res
     hess = jac.T @ jac
+    cov_factor = residual_autocorrelation_factor(cov_stage.metric if last is not None else Metric("ncc"),
+                                                 cov_stage.views, r)
     try:
-        cov_s = s2 * np.linalg.inv(hess)
-        sc = np.diag(final_stage.scale)
+        cov_s = cov_factor * s2 * np.linalg.inv(hess)
+        sc = np.diag(cov_stage.scale)
         cov_c = sc @ cov_s @ sc
         cov_c = 0.5 * (cov_c + cov_c.T)
-        cov_o = cov_about_origin(cov_c, final_stage.centre)
+        cov_o = cov_about_origin(cov_c, cov_stage.centre)
     except np.linalg.LinAlgError:
         cov_c = cov_o = None
     problems = []
@@ -467,9 +526,28 @@ def register_once(
     if at_bound:
         problems.append(f"the pose reached a bound of the search (80 % of {max_translation_mm:g} mm or "
                         f"{max_rotation_deg:g} deg from the initial pose)")
+    # Depth along the beam of a single view: its 1-sigma from the calibrated covariance (target centre).
+    depth_std = None
+    depth_ok = True
+    if cov_c is not None:
+        b = np.asarray(views[0].projector.beam_direction, dtype=float) if len(views) == 1 else None
+        if b is not None:
+            depth_std = float(np.sqrt(max(b @ cov_c[3:, 3:] @ b, 0.0)))
+    if len(views) == 1:
+        why = []
+        if depth_std is None or not depth_std <= depth_std_max_mm:
+            why.append(f"depth std {depth_std if depth_std is not None else float('nan'):.2f} mm above "
+                       f"{depth_std_max_mm:g} mm")
+        if depth is not None and depth.get("edge"):
+            why.append(f"the depth profile's minimum is at the edge of +-{depth_search_mm:g} mm")
+        depth_ok = not why
+        depth_msg = "; depth along the beam unreliable: " + ", ".join(why) if why else ""
+    else:
+        depth_msg = ""
     converged = not problems
     msg = ("converged: NCC " + ", ".join(f"{v:.3f}" for v in ncc_views)) if converged else \
         "did not converge: " + "; ".join(problems)
+    msg += depth_msg
     c_init = to_tracker(init, centre_ct[None])[0]
     return Result(
         tracker_from_ct=pose,
@@ -488,7 +566,75 @@ def register_once(
         offset_from_initial=offset_params(pose, init, c_init),
         levels=levels_info,
         low_similarity=bool(low_sim or bool(low)),
+        covariance_factor=cov_factor,
+        depth_std_mm=depth_std,
+        depth_reliable=depth_ok,
+        depth_search=depth,
     )
+
+
+def _parabola(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Vertex and second derivative of the least-squares parabola through (x, y); (nan, nan) if degenerate."""
+    try:
+        a, b, _ = np.polyfit(x, y, 2)
+    except (np.linalg.LinAlgError, ValueError):
+        return float("nan"), float("nan")
+    if not a > 0:
+        return float("nan"), float(2 * a)
+    return float(-b / (2 * a)), float(2 * a)
+
+
+def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma, search_mm, h, refine_iterations):
+    """1-D search of the cost along the beam through the target centre, at detector levels ``vls``.
+
+    A coarse profile over +-search_mm (0.5 mm steps) finds the best depth; a fine profile (+-1.5 mm, 0.25 mm steps)
+    after refitting the scatter field there gives the vertex and curvature of the cost. Returns (pose, info) with
+    info: offset_mm (applied), profile (offsets, costs), curvature (d2 cost / d depth^2, 1/mm^2), n_residuals,
+    residual_variance, and the residual images' autocorrelation factor (see :func:`autocorrelation_factor`)."""
+    sv = [view_level(cv, lvl) for cv, lvl in zip(crops, vls, strict=True)]
+    centre_tr = pose[:3, :3] @ centre_ct + pose[:3, 3]
+    px = min(v.projector.pixel_spacing_mm[0] / v.projector.magnification_at(centre_tr[None])[0] for v in sv)
+    vol_level = int(np.clip(np.floor(np.log2(max(px / dv.spacing.min(), 1.0))), 0, MAX_LEVEL))
+    st = _Stage(sv, dv, vol_level, metric, pose, centre_tr, radius)
+    b = np.asarray(sv[0].projector.beam_direction, dtype=float)
+
+    def params(d):
+        s = np.zeros((len(d), 6))
+        s[:, 3:] = np.asarray(d, dtype=float)[:, None] * b
+        return s
+
+    if scatter_sigma is not None:
+        st.fit_scatter(np.zeros(6), sigma_mm=scatter_sigma)
+    d1 = np.arange(-search_mm, search_mm + 1e-9, 0.5)
+    c1 = st.cost(params(d1))
+    k = int(np.argmin(c1))
+    d0 = float(d1[k])
+    if scatter_sigma is not None:
+        st.fit_scatter(params([d0])[0], sigma_mm=scatter_sigma)
+    d2 = d0 + np.arange(-1.5, 1.5 + 1e-9, 0.25)
+    c2 = st.cost(params(d2))
+    vertex, curv = _parabola(d2, c2)
+    d_best = vertex if np.isfinite(vertex) and abs(vertex - d0) <= 1.5 else float(d2[int(np.argmin(c2))])
+    info = {"offset_mm": d_best, "profile_offsets_mm": d1.tolist(), "profile_costs": c1.tolist(),
+            "fine_offsets_mm": d2.tolist(), "fine_costs": c2.tolist(), "curvature": curv,
+            "detector_levels": list(vls), "volume_level": vol_level, "edge": bool(k in (0, len(d1) - 1))}
+    s_best = params([d_best])[0]
+    if refine_iterations and metric.has_residual:
+        # 6-DOF Levenberg-Marquardt at this finer level from the best depth (depth couples with the rotations
+        # about the in-plane axes, so the 1-D optimum alone leaves part of the error).
+        s_best, _, n_it, info["jac_r"] = levenberg_marquardt(st.residual, s_best, h=h, lower=np.full(6, -np.inf),
+                                                 upper=np.full(6, np.inf), max_iterations=refine_iterations,
+                                                 tol=0.05 * px)
+        info["iterations"] = n_it
+        info["offset_mm"] = float(s_best[3:] @ b)
+    if metric.has_residual:
+        r = st.residual(s_best[None])[0]
+        info["n_residuals"] = int(r.size)
+        info["residual_variance"] = float(r @ r) / max(r.size - 6, 1)
+        info["autocorrelation_factor"] = residual_autocorrelation_factor(metric, st.views, r)
+    info["stage"] = st
+    info["s"] = s_best
+    return st.poses(s_best[None])[0], info
 
 
 def _ncc_stage(st: _Stage) -> _Stage:
