@@ -51,6 +51,12 @@ class Result:
     covariance_centre : the same about ``centre_tracker`` (the target centre, tracker frame, mm): rotation and
         translation decoupled there.
     offset_from_initial : (6,) [rotvec rad, translation mm] about the initial target centre.
+    covariance_factor : F, the sum of the final residual image's autocorrelation coefficients (lags <= 8 px); the
+        covariances are the independent-pixel Gauss-Newton ones times F (N / F effective independent pixels).
+    depth_std_mm : one view only: the 1-sigma along the beam through the target centre from ``covariance_centre``.
+    depth_reliable : False (one view) when ``depth_std_mm`` exceeds ``depth_std_max_mm`` or the depth profile's
+        minimum lies at the edge of its search; ``message`` then says so. Independent of ``converged``.
+    depth_search : one view only: the depth profiles and the finer-level refinement (offsets mm, costs, levels).
     """
 
     tracker_from_ct: np.ndarray
@@ -329,6 +335,9 @@ def register_once(
         each local stage; ``scatter_sigma_mm`` its smoothing at coarse levels, ``scatter_sigma_fine_mm`` at the
         finest (detector mm; 0: no narrow round). ``refine_max_mm``: the narrow round is undone if it moves
         a corner of the target box by more than this.
+    depth_search_mm : one view only: after the last level, a 1-D cost profile along the beam over +-this (mm), one
+        pyramid level finer, then ``depth_refine_iterations`` Levenberg-Marquardt iterations (6-DOF) at that level
+        (0: off). ``depth_std_max_mm``: the threshold of ``Result.depth_reliable``.
     seed : CMA-ES seed (the result is deterministic for a given seed).
     """
     t0 = time.perf_counter()
