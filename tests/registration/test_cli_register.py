@@ -61,3 +61,22 @@ def test_cli_register_bad_geometry(scene, tmp_path):
     with pytest.raises(SystemExit) as e:
         main(["register", str(paths["ct"]), xr[0], "--out", str(tmp_path / "r.json")])
     assert e.value.code == 2
+
+
+def test_cli_register_unreliable_depth_exits_nonzero(scene, tmp_path):
+    """One near-parallel view (source 20 m away) cannot see depth: the CLI says so and exits 1."""
+    from carmnav.registration import carm_view, simulate_views
+
+    paths = scene.phantom.save(tmp_path / "ph")
+    far = carm_view(scene.centre_tracker, sad_mm=20000.0, sdd_mm=20400.0, size_px=(128, 128),
+                    pixel_spacing_mm=(1.6, 1.6))
+    (img, proj), = simulate_views(scene.phantom.volume, scene.truth, [far], seed=1)
+    xr = str(write_xray(tmp_path / "far.json", img, proj))
+    write_transform(tmp_path / "init.json", perturb(scene.truth, np.r_[0.0, 0.0, 0.0, 4.0 * far.beam_direction],
+                                                    scene.centre_tracker), "ct", "tracker")
+    out = tmp_path / "result.json"
+    res = runner.invoke(app, ["register", str(paths["ct"]), xr, "--init", str(tmp_path / "init.json"),
+                              "--out", str(out), "--labels", str(paths["labels"]), "--roi", "vertebrae_L3"])
+    assert res.exit_code == 1, res.output
+    assert "depth" in res.output and "second X-ray" in res.output
+    assert json.loads(out.read_text())["depth_reliable"] is False

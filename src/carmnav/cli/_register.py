@@ -1,7 +1,7 @@
 """``carmnav register CT XRAY.json [XRAY2.json ...]``: the CT's pose in the tracker frame from X-rays.
 
-Exit codes: 0 converged; 1 the registration ran but did not converge (result.json is still written, with
-``"converged": false`` and the reason); 2 bad input.
+Exit codes: 0 converged; 1 the registration ran but did not converge, or (one view) its depth along the beam is
+unreliable (result.json is still written, with ``"converged"``, ``"depth_reliable"`` and the reason); 2 bad input.
 """
 
 from __future__ import annotations
@@ -67,4 +67,8 @@ def register(app: typer.Typer) -> None:
         if not res.converged:
             typer.echo(f"carmnav: error: registration {res.message}; the result in {out} is not reliable "
                        "(try a closer --init, another --metric, or check the X-ray geometry)", err=True)
+            raise typer.Exit(1)
+        if not res.depth_reliable:
+            typer.echo(f"carmnav: error: registration converged in the image but {res.message}; the result in {out} "
+                       "is not reliable along the beam (add a second X-ray from another angle)", err=True)
             raise typer.Exit(1)
