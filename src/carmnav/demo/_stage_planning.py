@@ -47,7 +47,9 @@ def run(ctx: DemoContext) -> StageResult:
     best = plans["optimal"]
     unc = None
     if "tracker_from_ct_cov" in ctx.state:
-        unc = plan_uncertainty(best, t_ct, centre, cov_ct=ctx.state["tracker_from_ct_cov"],
+        # The registration covariance is optimistic: the actual spread was up to 4x its predicted std over the
+        # 50-case benchmark (benchmarks/README_registration.md), so inflate it by 4^2 before propagating.
+        unc = plan_uncertainty(best, t_ct, centre, cov_ct=16.0 * np.asarray(ctx.state["tracker_from_ct_cov"]),
                                cov_source=np.diag([1e-6] * 3 + [0.25] * 3),
                                roi_normal_ct=roi(ph.labels, ROI).axes_ct[:, 1])
     out = ctx.out_dir / "planning"
