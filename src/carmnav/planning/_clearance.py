@@ -60,7 +60,6 @@ def cone_signed_distance(p_src: np.ndarray, shape: dict) -> np.ndarray:
         n /= np.linalg.norm(n)
         if n @ axis < 0:
             n = -n
-            e0, e1 = e1, e0
         h = p_src @ n
         inside &= h >= 0
         q = p_src - h[..., None] * n

@@ -8,8 +8,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from carmnav.geometry import SourcePose, make_transform, source_pose_from_transform
-from carmnav.planning._candidates import Candidates, costs, evaluate_collisions, evaluate_hands, make_candidates
+from carmnav.planning._candidates import (
+    Candidates,
+    _perp_basis,
+    costs,
+    evaluate_collisions,
+    evaluate_hands,
+    make_candidates,
+)
 from carmnav.planning._clearance import cone_shape
+from carmnav.planning._joints import _ik, attach_joints, check_device_request, reachable
 from carmnav.planning._request import PlanningError, PlanRequest
 
 __all__ = ["Plan", "plan_view", "METHODS"]
@@ -81,8 +89,6 @@ class _Unreachable(Exception):
 
 def _reachable(request, one: Candidates) -> bool:
     """Beam reachability (the roll does not matter to a 5-DoF beam target), cached per request."""
-    from carmnav.planning._joints import reachable
-
     if request.device is None or request.reach == "none":
         return True
     cache = request.__dict__.setdefault("_reach_cache", {})
@@ -95,8 +101,6 @@ def _reachable(request, one: Candidates) -> bool:
 
 
 def _unreachable_error(request) -> PlanningError:
-    from carmnav.planning._joints import _ik
-
     n = sum(1 for v in request.__dict__.get("_reach_cache", {}).values() if not v)
     far = make_candidates(request, request.far_mm, 0.0, 0.0, request.roll_rad)
     res = _ik(request, make_transform(far.rotation[0], far.source[0]), request.reach)
@@ -165,13 +169,11 @@ def _paper(request: PlanRequest, shape) -> tuple[Candidates, str, dict]:
     far = make_candidates(request, request.far_mm, 0.0, 0.0, request.roll_rad)
     worst = int(np.argmin(evaluate_hands(request, far, shape)[0]))
     h = request.hands[worst].samples().mean(axis=0) - request.roi_centre_mm
-    from carmnav.planning._candidates import _perp_basis
-
     b0 = request.beam_direction
-    h_perp = h - (h @ b0) * b0
-    if np.linalg.norm(h_perp) < 1e-9:
-        h_perp = _perp_basis(b0)[0]
     e1, e2 = _perp_basis(b0)
+    h_perp = h - (h @ b0) * b0
+    if np.linalg.norm(h_perp) < 1e-9:  # hand on the axis: any plane through it; take e1's
+        h_perp = e1
     az_towards = np.arctan2(h_perp @ e2, h_perp @ e1)
     probe = make_candidates(request, request.far_mm, _ANGLE_STEP_RAD, np.array([az_towards, az_towards + np.pi]),
                             request.roll_rad)
@@ -314,8 +316,6 @@ def plan_view(request: PlanRequest, method: str = "optimal", cone: str = "rectan
     if method not in METHODS:
         raise PlanningError(f"unknown planning method {method!r}; use one of {', '.join(METHODS)}")
     t0 = time.perf_counter()
-    from carmnav.planning._joints import attach_joints, check_device_request
-
     check_device_request(request)
     _check_hands_outside_patient(request)
     shape = cone_shape(request.projector, cone)
@@ -329,11 +329,8 @@ def plan_view(request: PlanRequest, method: str = "optimal", cone: str = "rectan
     c = {k: float(v[0]) for k, v in costs(request, chosen).items()}
     rot = chosen.rotation[0]
     tracker_from_source = make_transform(rot, chosen.source[0])
-    if mode == "optimal":
+    if method == "optimal":  # name the optimum after the paper's mode it amounts to
         mode = "translation" if chosen.tilt[0] < 1e-6 else "rotation"
-        method_mode = "optimal"
-    else:
-        method_mode = "paper"
     trace = _trace_arrays(info["trace"])
     plan = Plan(
         source_pose=source_pose_from_transform(tracker_from_source),
@@ -342,7 +339,7 @@ def plan_view(request: PlanRequest, method: str = "optimal", cone: str = "rectan
         tilt_rad=float(chosen.tilt[0]),
         roll_rad=float(chosen.roll[0]),
         mode=mode,
-        method=method_mode,
+        method=method,
         clearances_mm={k: float(v[0]) for k, v in clear.items() if np.isfinite(v[0])},
         cost=c,
         rejected=info["rejected"],
