@@ -2,16 +2,31 @@
 
 Run from the repository root with the project's venv (installs nothing; see benchmarks/README_drr.md):
 
-    python benchmarks/drr.py                      # chest CT (../shared/data/chest-ct) and the phantom
-    python benchmarks/drr.py --sizes 256 --repeats 3 --no-diffdrr
+    python benchmarks/drr.py                      # every part: analytic, layouts, peers
+    python benchmarks/drr.py --parts analytic layouts          # the cheap parts (no peer needed)
+    python benchmarks/drr.py --parts peers --sizes 256 --repeats 3 --no-diffdrr
 
-For each volume, size and pose it renders, interleaved repeat by repeat: carmnav fast, carmnav joseph, carmnav
-exact (the oracle) and ``plastimatch drr -i exact`` on the same geometry, then (once per size) DiffDRR's Siddon
-renderer on its own geometry, whose rays are read back so that carmnav's oracle renders exactly the same rays.
-Times: carmnav = wall time of ``render()`` on a prepared volume after a warm-up call (the JIT compile time of
-the first call is printed separately); Plastimatch = its own "Total time" line (rendering alone, the volume
-already loaded; its wall time including loading is printed too); DiffDRR = wall time of ``drr(pose)`` under
-``torch.no_grad()`` after a warm-up. NCC of every image against carmnav's oracle on the same rays.
+Three parts:
+
+- ``analytic``: the independent oracle. Volumes whose line integrals are known in closed form: nested boxes of
+  uniform mu whose faces lie on voxel faces of an oblique, anisotropic grid (the line integral of the voxel volume
+  is exactly sum_k mu_k * chord_k, the chords from a slab intersection of each ray with each box), and a uniform
+  sphere voxelised at 0.75 mm (mu * 2 sqrt(r^2 - d^2), up to the voxelisation of its surface). Every method,
+  ``exact`` included, against that; the max abs error is printed absolute and relative to the image maximum.
+- ``layouts``: the contiguous ray-axis layout copy against the stored order (``contiguous_ray_axis=False``), per
+  view and method, interleaved, medians (chest CT, or the phantom when it is absent).
+- ``batch``: small images (64^2, registration's case): one call per pose against one batched call, and the
+  time of a one-pixel call (the per-call thread-pool launch) in the process's numba threading layer (run it again
+  with ``NUMBA_THREADING_LAYER=workqueue`` to compare layers).
+- ``peers``: for each volume, size and pose it renders, interleaved repeat by repeat: carmnav fast, carmnav
+  joseph, carmnav exact (the reference for the NCC column; it is itself checked by the analytic part) and
+  ``plastimatch drr -i exact`` on the same geometry, then (once per size) DiffDRR's Siddon renderer on its own
+  geometry, whose rays are read back so that carmnav's exact renderer renders exactly the same rays. Times:
+  carmnav = wall time of ``render()`` on a prepared volume after a warm-up call (the first call, with the layout
+  copy and any JIT compile, is printed separately); Plastimatch = its own "Total time" line (rendering alone, the
+  volume already loaded; its wall time including loading is printed too); DiffDRR = wall time of ``drr(pose)``
+  under ``torch.no_grad()`` after a warm-up. NCC of every image against carmnav exact on the same rays, and the
+  max abs difference of fast from exact relative to the image maximum.
 
 Unit conversions: both renderers get the same attenuation volume, mu = 0.02 /mm * (1 + HU / 1000) with HU below
 -800 set to 0 (Plastimatch's own default conversion threshold), written as a MetaImage in LPS+ axes with
@@ -242,16 +257,19 @@ def bench_volume(name, volume: Volume, ct_path, args, tmp: Path, rows_out: list)
                     pl_img, _, total, wall = plastimatch_drr(mha, tmp, centre, src, vup, args.sdd, (n, n), det_mm)
                     times["plastimatch"].append(total)
                     times["plastimatch_wall"].append(wall)
-            oracle = imgs["exact"]
+            reference = imgs["exact"]
             pl_med = np.median(times["plastimatch"]) if have_pl else float("nan")
             for m in ("fast", "joseph", "exact"):
                 med = float(np.median(times[m]))
-                rows_out.append((name, n, view, f"carmnav {m}", med, med / pl_med, ncc(imgs[m], oracle),
-                                 f"first call {first[m] * 1e3:.0f} ms"))
+                note = f"first call {first[m] * 1e3:.0f} ms"
+                if m != "exact":
+                    note += f", max abs diff {max_rel_diff(imgs[m], reference):.1e} of max"
+                rows_out.append((name, n, view, f"carmnav {m}", med, med / pl_med,
+                                 None if m == "exact" else ncc(imgs[m], reference), note))
             if have_pl:
-                pos = oracle > 0.05 * oracle.max()
-                scale = float(np.median(pl_img[pos] / oracle[pos]))
-                rows_out.append((name, n, view, "plastimatch exact", pl_med, 1.0, ncc(pl_img, oracle),
+                pos = reference > 0.05 * reference.max()
+                scale = float(np.median(pl_img[pos] / reference[pos]))
+                rows_out.append((name, n, view, "plastimatch exact", pl_med, 1.0, ncc(pl_img, reference),
                                  f"wall {np.median(times['plastimatch_wall']) * 1e3:.0f} ms, scale x{scale:.4f}"))
             print_rows(rows_out[-4 if have_pl else -3:])
     if not args.no_diffdrr and ct_path is not None:
@@ -262,42 +280,195 @@ def bench_volume(name, volume: Volume, ct_path, args, tmp: Path, rows_out: list)
         if dd is None:
             print("DiffDRR: not installed (see benchmarks/README_drr.md); skipped")
         for n, (img, proj, med, flipped) in (dd or {}).items():
-            oracle = render(pv, np.eye(4), proj, method="exact")
+            reference = render(pv, np.eye(4), proj, method="exact")
             render(pv, np.eye(4), proj, method="fast")
             (fast_img, ts) = timed(lambda proj=proj: render(pv, np.eye(4), proj, method="fast"), args.repeats)
             pl_ref = [r[4] for r in rows_out if r[0] == name and r[1] == n and r[3] == "plastimatch exact"]
             pl_med = float(np.median(pl_ref)) if pl_ref else float("nan")
             rows_out.append((name, n, "DiffDRR pose", "carmnav fast", float(np.median(ts)), np.median(ts) / pl_med,
-                             ncc(fast_img, oracle), ""))
-            rows_out.append((name, n, "DiffDRR pose", "DiffDRR siddon (CPU)", med, med / pl_med, ncc(img, oracle),
+                             ncc(fast_img, reference), ""))
+            rows_out.append((name, n, "DiffDRR pose", "DiffDRR siddon (CPU)", med, med / pl_med, ncc(img, reference),
                              "columns mirrored to carmnav's convention" if flipped else ""))
             print_rows(rows_out[-2:])
 
 
+def max_rel_diff(img: np.ndarray, ref: np.ndarray) -> float:
+    """max |img - ref| relative to max |ref|."""
+    return float(np.abs(img.astype(np.float64) - ref).max() / np.abs(ref).max())
+
+
 def print_rows(rows):
     for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4] * 1e3:.1f} | {r[5]:.2f} | {r[6]:.6f} | {r[7]} |")
+        nc = "reference" if r[6] is None else f"{r[6]:.6f}"
+        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4] * 1e3:.1f} | {r[5]:.2f} | {nc} | {r[7]} |")
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--ct", type=Path, default=CHEST)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--repeats-diffdrr", type=int, default=2)
-    ap.add_argument("--sad", type=float, default=600.0, help="source to isocentre (CT centre), mm")
-    ap.add_argument("--sdd", type=float, default=1000.0)
-    ap.add_argument("--detector-mm", type=float, default=400.0)
-    ap.add_argument("--no-plastimatch", action="store_true")
-    ap.add_argument("--no-diffdrr", action="store_true")
-    ap.add_argument("--no-phantom", action="store_true")
-    args = ap.parse_args(argv)
-    import numba
+# --- the independent oracle: analytic line integrals --------------------------------------------------------------
+# Nested boxes (voxel index ranges [lo, hi) on each axis) and their HU: the body (HU 0, mu 0.02 /mm), a dense
+# block (HU 1000, mu 0.04) and a thin plate (HU 500, mu 0.03) inside it; air (HU -1000, mu 0) around.
+ANALYTIC_SHAPE = (240, 200, 100)
+ANALYTIC_SPACING_MM = (0.8, 0.9, 2.5)
+ANALYTIC_BOXES = (((20, 220), (30, 170), (10, 90), 0.0), ((90, 150), (70, 120), (30, 70), 1000.0),
+                  ((40, 200), (140, 150), (20, 80), 500.0))
+SPHERE_RADIUS_MM = 60.0
+SPHERE_SPACING_MM = 0.75
 
-    print(f"# DRR benchmark {time.strftime('%Y-%m-%d %H:%M')}, {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cores, numba {numba.__version__} ({numba.get_num_threads()} threads), "
+
+def oblique_ct_from_voxel(shape, spacing, angles=(0.3, -0.2, 0.5)) -> np.ndarray:
+    """A rotated, anisotropic ct_from_voxel whose grid is centred on the CT origin."""
+    from carmnav.geometry import from_euler
+
+    a = np.eye(4)
+    a[:3, :3] = from_euler("xyz", angles)[:3, :3] @ np.diag(spacing)
+    a[:3, 3] = -a[:3, :3] @ ((np.array(shape) - 1) / 2.0)
+    return a
+
+
+def slab_chords_mm(o_vox: np.ndarray, d_vox: np.ndarray, seg_len: np.ndarray, lo, hi, mm_per_t) -> np.ndarray:
+    """mm length inside the voxel-space box [lo, hi] of each segment o + t d, t in [0, 1] (slab method)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta = (np.asarray(lo, float) - o_vox) / d_vox
+        tb = (np.asarray(hi, float) - o_vox) / d_vox
+    par = d_vox == 0
+    inside_par = (o_vox >= lo) & (o_vox <= hi)
+    t0 = np.where(par, np.where(inside_par, -np.inf, np.inf), np.minimum(ta, tb)).max(axis=1)
+    t1 = np.where(par, np.where(inside_par, np.inf, -np.inf), np.maximum(ta, tb)).min(axis=1)
+    t0, t1 = np.maximum(t0, 0.0), np.minimum(t1, 1.0)
+    return np.clip(t1 - t0, 0.0, None) * mm_per_t * seg_len
+
+
+def analytic_images(ct_from_voxel, boxes, projector: Projector) -> np.ndarray:
+    """Exact line integral (rows, cols) of the nested-box volume: sum over boxes of (its mu - its parent's) x chord.
+
+    Works in voxel coordinates from the Projector's own pixel positions (no carmnav ray code): the segment from the
+    source to each pixel centre, clipped to each box's faces (voxel index lo - 0.5 to hi - 0.5)."""
+    from carmnav.ct import hu_to_mu
+
+    voxel_from_ct = np.linalg.inv(ct_from_voxel)
+    o = projector.tracker_from_source[:3, 3]
+    pix = projector.pixel_to_detector(projector.pixel_grid().reshape(-1, 2))
+    o_vox = voxel_from_ct[:3, :3] @ o + voxel_from_ct[:3, 3]
+    p_vox = pix @ voxel_from_ct[:3, :3].T + voxel_from_ct[:3, 3]
+    d_vox = p_vox - o_vox
+    seg = np.linalg.norm(pix - o, axis=1)
+    out = np.zeros(len(pix))
+    parent_mu = 0.0
+    for k, (ri, rj, rk, hu) in enumerate(boxes):
+        mu = float(hu_to_mu(np.array([hu]))[0])
+        lo = np.array([ri[0], rj[0], rk[0]]) - 0.5
+        hi = np.array([ri[1], rj[1], rk[1]]) - 0.5
+        out += (mu - (parent_mu if k else 0.0)) * slab_chords_mm(o_vox, d_vox, seg, lo, hi, 1.0)
+        if k == 0:
+            parent_mu = mu
+    return out.reshape(projector.size_px)
+
+
+def box_volume() -> Volume:
+    hu = np.full(ANALYTIC_SHAPE, -1000.0, np.float32)
+    for ri, rj, rk, v in ANALYTIC_BOXES:
+        hu[ri[0]:ri[1], rj[0]:rj[1], rk[0]:rk[1]] = v
+    return Volume(hu, oblique_ct_from_voxel(ANALYTIC_SHAPE, ANALYTIC_SPACING_MM))
+
+
+def sphere_volume() -> Volume:
+    n = int(np.ceil(2 * SPHERE_RADIUS_MM / SPHERE_SPACING_MM)) + 4
+    c = (n - 1) / 2.0
+    i = (np.arange(n) - c) * SPHERE_SPACING_MM
+    r2 = i[:, None, None] ** 2 + i[None, :, None] ** 2 + i[None, None, :] ** 2
+    hu = np.where(r2 <= SPHERE_RADIUS_MM ** 2, 0.0, -1000.0).astype(np.float32)
+    return Volume(hu, oblique_ct_from_voxel((n, n, n), (SPHERE_SPACING_MM,) * 3))
+
+
+def sphere_images(projector: Projector) -> np.ndarray:
+    """mu * 2 sqrt(r^2 - d^2) for the sphere centred on the CT origin (d: the ray's distance from the centre)."""
+    from carmnav.ct import MU_WATER_PER_MM
+
+    o = projector.tracker_from_source[:3, 3]
+    pix = projector.pixel_to_detector(projector.pixel_grid().reshape(-1, 2))
+    d = (pix - o) / np.linalg.norm(pix - o, axis=1, keepdims=True)
+    dist2 = np.sum(o ** 2) - (d @ -o) ** 2
+    return (MU_WATER_PER_MM * 2 * np.sqrt(np.clip(SPHERE_RADIUS_MM ** 2 - dist2, 0, None))).reshape(projector.size_px)
+
+
+def posed_projectors(centre, args, n):
+    from carmnav.geometry import beam_frame
+
+    for view, src, _ in poses(centre, args.sad):
+        yield view, Projector(args.sdd, (n, n), (args.detector_mm / n,) * 2,
+                              tracker_from_source=make_transform(beam_frame(centre - src), src))
+
+
+def bench_analytic(args) -> None:
+    print("\n## analytic oracle: every method against closed-form line integrals")
+    print("| volume | size | view | renderer | median ms | max abs error | / image max | mean abs error / image max "
+          "| NCC vs analytic |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    boxes = box_volume()
+    cases = [("boxes (exact)", boxes, lambda proj: analytic_images(boxes.ct_from_voxel, ANALYTIC_BOXES, proj)),
+             ("sphere 0.75 mm (voxelised)", sphere_volume(), sphere_images)]
+    summary = {}
+    for vname, vol, truth_of in cases:
+        pv = prepare(vol)
+        for n in args.sizes:
+            for view, proj in posed_projectors(np.zeros(3), args, n):
+                truth = truth_of(proj)
+                for m in ("fast", "joseph", "exact"):
+                    render(pv, np.eye(4), proj, method=m)  # warm-up (layout copy, JIT cache)
+                    img, ts = timed(lambda m=m, proj=proj, pv=pv: render(pv, np.eye(4), proj, method=m),
+                                    args.repeats)
+                    diff = np.abs(img.astype(np.float64) - truth)
+                    err, rel, mean_rel = float(diff.max()), float(diff.max() / truth.max()), float(diff.mean()
+                                                                                                  / truth.max())
+                    summary.setdefault((vname, m), []).append((rel, mean_rel))
+                    print(f"| {vname} | {n} | {view} | carmnav {m} | {np.median(ts) * 1e3:.1f} | {err:.2e} | "
+                          f"{rel:.1e} | {mean_rel:.1e} | {ncc(img, truth):.6f} |")
+    print("\n| volume | renderer | worst max abs error / image max | worst mean abs error / image max |")
+    print("| --- | --- | --- | --- |")
+    for (vname, m), rels in summary.items():
+        print(f"| {vname} | carmnav {m} | {max(r[0] for r in rels):.1e} | {max(r[1] for r in rels):.1e} |")
+
+
+def bench_layouts(args) -> None:
+    """contiguous_ray_axis=True against False, per view and method, interleaved, medians."""
+    n = args.layout_size
+    if args.ct.exists():
+        name, pv = "chest-ct", prepare(load_volume(args.ct), hu_threshold=HU_THRESHOLD)
+    else:
+        from carmnav.phantom import make_phantom
+
+        name, pv = "phantom", prepare(make_phantom(0).volume, hu_threshold=HU_THRESHOLD)
+    print(f"\n## layout copies: {name}, {n}^2, median of {args.repeats}, interleaved, "
           f"load average {os.getloadavg()[0]:.2f}")
-    print("| volume | size | view | renderer | median ms | / plastimatch | NCC vs oracle | notes |")
+    print("| view | method | contiguous (ms) | stored order (ms) | speed-up | max abs diff / max |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    notes = []
+    for view, proj in posed_projectors(pv.ct_from_voxel[:3, :3] @ ((np.array(pv.shape) - 1) / 2)
+                                       + pv.ct_from_voxel[:3, 3], args, n):
+        if view == "oblique":
+            continue
+        for m in ("fast", "joseph", "exact"):
+            ts = {True: [], False: []}
+            imgs = {}
+            for c in (True, False):
+                render(pv, np.eye(4), proj, method=m, contiguous_ray_axis=c)  # warm-up (builds the layout)
+            for _ in range(args.repeats):
+                for c in (True, False):
+                    imgs[c], t1 = timed(lambda m=m, c=c, proj=proj: render(pv, np.eye(4), proj, method=m,
+                                                                          contiguous_ray_axis=c), 1)
+                    ts[c] += t1
+            a, b = np.median(ts[True]) * 1e3, np.median(ts[False]) * 1e3
+            diff = max_rel_diff(imgs[True], imgs[False])
+            print(f"| {view} | {m} | {a:.0f} | {b:.0f} | {b / a:.2f} | {diff:.1e} |")
+            if diff > 1e-6:
+                bad = np.abs(imgs[True].astype(np.float64) - imgs[False]) > 1e-4 * np.abs(imgs[False]).max()
+                notes.append(f"{view} {m}: {int(bad.sum())} pixels differ by more than 1e-4 of the maximum, in rows "
+                             f"{np.unique(np.nonzero(bad)[0]).tolist()}")
+    for note in notes:
+        print(f"layouts differ: {note}")
+
+
+def bench_peers(args) -> None:
+    print("| volume | size | view | renderer | median ms | / plastimatch | NCC vs carmnav exact | notes |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     rows: list = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -312,13 +483,89 @@ def main(argv=None):
             args_ph = argparse.Namespace(**{**vars(args), "no_diffdrr": True})
             bench_volume("phantom", make_phantom(0).volume, None, args_ph, tmp, rows)
     print("\n## summary (median over views)")
+    print("| volume | size | renderer | median | / Plastimatch | NCC vs carmnav exact |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for vol in sorted({r[0] for r in rows}):
         for n in args.sizes:
             for m in ("carmnav fast", "carmnav joseph", "carmnav exact", "plastimatch exact"):
                 sel = [r for r in rows if r[0] == vol and r[1] == n and r[3] == m and r[2] != "DiffDRR pose"]
                 if sel:
+                    nc = ("reference" if sel[0][6] is None else f"NCC min {min(r[6] for r in sel):.6f}")
                     print(f"| {vol} | {n} | {m} | {np.median([r[4] for r in sel]) * 1e3:.1f} ms | "
-                          f"x{np.median([r[5] for r in sel]):.2f} | NCC min {min(r[6] for r in sel):.6f} |")
+                          f"x{np.median([r[5] for r in sel]):.2f} | {nc} |")
+
+
+def bench_batch(args) -> None:
+    """Small images (registration's case): one call per pose against one call for a batch of poses, and the cost
+    of a call that renders one pixel (the per-call thread-pool launch), in this process's numba threading layer."""
+    import numba
+
+    from carmnav.geometry import from_euler
+    from carmnav.phantom import make_phantom
+
+    pv = prepare(make_phantom(0).volume)
+    n, b = args.batch_size_px, args.batch_poses
+    proj = next(posed_projectors(np.zeros(3), args, n))[1]
+    rng = np.random.default_rng(0)
+    batch = np.stack([from_euler("xyz", rng.normal(scale=0.05, size=3), rng.normal(scale=5.0, size=3))
+                      for _ in range(b)])
+    one_px = Projector(args.sdd, (1, 1), (1.0, 1.0), tracker_from_source=proj.tracker_from_source)
+    render(pv, batch, proj)  # warm-up
+    render(pv, np.eye(4), one_px)
+    singles, batched, launch = [], [], []
+    for _ in range(args.repeats):  # interleaved
+        _, ts = timed(lambda: [render(pv, p, proj) for p in batch], 1)
+        singles.append(ts[0] / b)
+        _, ts = timed(lambda: render(pv, batch, proj), 1)
+        batched.append(ts[0] / b)
+        _, ts = timed(lambda: render(pv, np.eye(4), one_px), 20)
+        launch.append(float(np.median(ts)))
+    layer = numba.threading_layer()
+    print(f"\n## batches: phantom, {n}^2, {b} poses, median of {args.repeats}, numba threading layer {layer!r} "
+          f"(NUMBA_THREADING_LAYER={os.environ.get('NUMBA_THREADING_LAYER', 'unset')}), "
+          f"load average {os.getloadavg()[0]:.2f}")
+    print("| threading layer | single calls (ms per pose) | one batched call (ms per pose) | one-pixel call (ms) |")
+    print("| --- | --- | --- | --- |")
+    print(f"| {layer} | {np.median(singles) * 1e3:.2f} | {np.median(batched) * 1e3:.2f} | "
+          f"{np.median(launch) * 1e3:.3f} |")
+
+
+PARTS = ("analytic", "layouts", "batch", "peers")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
+                    help="analytic: every method against closed-form line integrals; layouts: the layout copy "
+                         "speed-up; batch: batched against single small renders; peers: Plastimatch and DiffDRR "
+                         "(default: all)")
+    ap.add_argument("--ct", type=Path, default=CHEST)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
+    ap.add_argument("--layout-size", type=int, default=256)
+    ap.add_argument("--batch-size-px", type=int, default=64, help="detector side of the batch part")
+    ap.add_argument("--batch-poses", type=int, default=16)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats-diffdrr", type=int, default=2)
+    ap.add_argument("--sad", type=float, default=600.0, help="source to isocentre (CT centre), mm")
+    ap.add_argument("--sdd", type=float, default=1000.0)
+    ap.add_argument("--detector-mm", type=float, default=400.0)
+    ap.add_argument("--no-plastimatch", action="store_true")
+    ap.add_argument("--no-diffdrr", action="store_true")
+    ap.add_argument("--no-phantom", action="store_true")
+    args = ap.parse_args(argv)
+    import numba
+
+    print(f"# DRR benchmark {time.strftime('%Y-%m-%d %H:%M')}, {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, numba {numba.__version__} ({numba.get_num_threads()} threads), "
+          f"load average {os.getloadavg()[0]:.2f}; parts: {' '.join(args.parts)}")
+    if "analytic" in args.parts:
+        bench_analytic(args)
+    if "layouts" in args.parts:
+        bench_layouts(args)
+    if "batch" in args.parts:
+        bench_batch(args)
+    if "peers" in args.parts:
+        bench_peers(args)
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 

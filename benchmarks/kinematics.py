@@ -3,6 +3,8 @@ limits) on the same chain, built from the device profile. See benchmarks/README_
 
 Run from the project venv, pointing at the peers' venv (its site-packages are appended to sys.path):
     python benchmarks/kinematics.py --peers /work/peers-kin [--device arcadis-varic] [--n 1000]
+The workspace table of README_kinematics.md and docs/kinematics.md alone (no peers, about two seconds):
+    python benchmarks/kinematics.py --workspace
 
 Targets: FK of n seeded random configurations inside the limits (so every target is reachable). Success =
 source within 0.01 mm, beam within 0.001 rad, and q inside the limits. Times are medians per call after one
@@ -21,8 +23,8 @@ import time
 
 import numpy as np
 
+from carmnav.kinematics import LIMIT_TOL, REACH_TOL_MM, REACH_TOL_RAD, ik_beam, load_device, random_configuration
 from carmnav.kinematics import _kernels as K
-from carmnav.kinematics import ik_beam, load_device, random_configuration
 
 TOL_MM, TOL_RAD = 0.01, 0.001
 
@@ -38,7 +40,7 @@ def _median_time(fn, args_list, repeat=1):
 
 
 def _ok(dev, q, p, b):
-    if q is None or not np.all(np.isfinite(q)) or not dev.within_limits(q, tol=1e-9):
+    if q is None or not np.all(np.isfinite(q)) or not dev.within_limits(q, tol=LIMIT_TOL):
         return False
     t = dev.fk(q)
     ang = np.arctan2(np.linalg.norm(np.cross(t[:3, 2], b)), t[:3, 2] @ b)
@@ -81,13 +83,40 @@ def rtb_ets(dev, fixed_base=None):
     return ets
 
 
+WORKSPACE_DEVICES = ("arcadis-varic", "generic-isocentric")
+
+
+def workspace_table(devices=WORKSPACE_DEVICES, n: int = 500, seed: int = 0) -> str:
+    """The workspace table of README_kinematics.md (markdown): per device, the beam targets reached inside the
+    limits with the base fixed at home and with it moving (:func:`carmnav.kinematics.workspace_ratio`)."""
+    from carmnav.kinematics import workspace_ratio
+
+    rows = []
+    for name in devices:
+        dev = load_device(name)
+        rep = workspace_ratio(dev, n=n, rng=seed)
+        sw, hz = np.degrees(dev.upper[4]), dev.upper[5] - dev.lower[5]
+        rows.append(f"| {name} (swivel +-{sw:g} deg, horizontal {hz:g} mm) | {rep.reached_5dof} / {rep.n} | "
+                    f"{rep.reached_8dof} / {rep.n} | {rep.ratio:.1f} |")
+    box = " x ".join(f"{2 * h:g}" for h in rep.table_half_size_mm)
+    head = (f"Workspace (`carmnav.kinematics.workspace_ratio`, {n} beam targets around the table, seed {seed}: point "
+            f"of interest uniform in a {box} mm box around the home isocentre, beam within "
+            f"{np.degrees(rep.cone_half_angle_rad):g} deg of vertical):")
+    cols = "| device | reached, base fixed at home (5 DoF) | reached, base moving (8 DoF) | ratio |"
+    return "\n".join([head, "", cols, "| --- | --- | --- | --- |", *rows])
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--peers", default="/work/peers-kin", help="venv holding pin and roboticstoolbox-python")
     ap.add_argument("--device", default="arcadis-varic")
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workspace", action="store_true", help="print only the workspace table (n = 500) and stop")
     args = ap.parse_args()
+    if args.workspace:
+        print(workspace_table(seed=args.seed))
+        return
     for sp in glob.glob(os.path.join(args.peers, "lib", "python3*", "site-packages")):
         site.addsitedir(sp)
     dev = load_device(args.device)
@@ -159,7 +188,7 @@ def main():
         qb = cur[:3].copy()
         t0 = time.perf_counter()
         for _ in range(5):
-            K.beam_ik_fixed(p, b, qb, dev.params, dev.lower, dev.upper, 0.0)
+            K.beam_ik_fixed(p, b, qb, dev.params, dev.lower, dev.upper, 0.0, REACH_TOL_MM, REACH_TOL_RAD)
         tk5.append((time.perf_counter() - t0) / 5)
         t0 = time.perf_counter()
         for _ in range(5):
@@ -233,6 +262,8 @@ def main():
           f"{res['5dof_ws'][1] * 100:.1f}% | | one compiled call |")
     print(f"| IK 8-DoF CLIK (seeded by default) | {res['8dof_clik'][0] * 1e3:.3f} ms, "
           f"{res['8dof_clik'][1] * 100:.1f}% | | first 200 targets |")
+    print()
+    print(workspace_table(seed=args.seed))
     sys.stdout.flush()
 
 

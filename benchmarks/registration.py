@@ -2,8 +2,10 @@
 
 Cases: seeded random initial offsets (translation uniform in length up to R mm, rotation up to A deg, about the
 target centre); simulated X-rays at the true pose from exact (Siddon) line integrals at full detector resolution,
-Poisson noise and 20 % scatter blur, a fresh noise draw per case (no inverse crime: registration renders with the
-fast Joseph kernel on pyramid levels). mTRE over the target's voxels; success: mTRE < 1 mm.
+Poisson noise and 20 % scatter blur, a fresh noise draw per case. Registration renders with ``method="fast"``,
+the exact path in voxel-column runs: the same line integrals as the simulator's Siddon renderer (to float32
+rounding), on pyramid levels. The two differ by noise, scatter and resolution, not by the DRR model, so this is not
+a test against an independent forward model. mTRE over the target's voxels; success: mTRE < 1 mm.
 
 Scenes: the chest CT (../shared/data/chest-ct, target T12 + L1) and the phantom (target L3), one AP view or
 biplane (AP + lateral), 512^2 detectors at 0.6 mm, SDD 1000 mm, source 600 mm from the target.
@@ -27,7 +29,7 @@ import numpy as np
 
 from carmnav.ct import load_labels, load_volume
 from carmnav.drr import render
-from carmnav.geometry import from_rotvec
+from carmnav.geometry import apply, from_rotvec
 from carmnav.registration import carm_view, evaluate, perturb, prepared_volume, register, simulate_views
 from carmnav.registration._pose import offset_params
 
@@ -51,9 +53,9 @@ def phantom_scene():
 
 def setup(vol, lab, mask):
     ijk = np.argwhere(mask)
-    pts = ijk[:: max(1, len(ijk) // 4000)] @ lab.ct_from_voxel[:3, :3].T + lab.ct_from_voxel[:3, 3]
+    pts = apply(lab.ct_from_voxel, ijk[:: max(1, len(ijk) // 4000)])
     truth = from_rotvec([0.02, -0.03, 0.05], [10.0, 5.0, 300.0])
-    c_tr = truth[:3, :3] @ pts.mean(axis=0) + truth[:3, 3]
+    c_tr = apply(truth, pts.mean(axis=0))
     projectors = [carm_view(c_tr, lao_deg=a, size_px=(512, 512), pixel_spacing_mm=(0.6, 0.6)) for a in (0.0, 90.0)]
     return pts, truth, c_tr, projectors
 
@@ -138,7 +140,7 @@ def run_peer(ev, args, dv, truth, projector, li, pts):
     f = max(1, projector.size_px[0] // 128)
     xrays = [block_mean(simulate_views(dv, truth, [projector], line_integrals=[li], seed=k)[0][0], f)
              for k in range(n)]
-    inits = [perturb(truth, x, truth[:3, :3] @ pts.mean(axis=0) + truth[:3, 3]) for x in ev.offsets[:n]]
+    inits = [perturb(truth, x, apply(truth, pts.mean(axis=0))) for x in ev.offsets[:n]]
     p = projector.downsampled(f)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "peer.npz"
@@ -168,6 +170,21 @@ def run_peer(ev, args, dv, truth, projector, li, pts):
              "success_rate": float(np.mean([o["mtre_mm"] < 1 for o in ours]))}]
 
 
+def _commit() -> str:
+    """The repository's commit (short hash, "+changes" when the tree differs from it), for the provenance line."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                              timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (head or "unknown") + ("+changes" if dirty else "")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=50)
@@ -186,7 +203,7 @@ def main():
     rows, curves = [], {}
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}; "
-          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
+          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {_commit()}")
     for sc in args.scenes:
         if sc == "chest":
             if not (DATA / "ct.nii.gz").exists():
@@ -196,7 +213,8 @@ def main():
         elif sc == "phantom":
             run_scene(*phantom_scene(), args, rows, curves)
     print(f"\n{'scene':<34} {'n':>3} {'success':>8} {'median mTRE':>12} {'p90 mTRE':>9} {'median t':>9} "
-          f"{'flagged':>8} {'unflagged':>9} {'depth-flag':>10} {'ok-flag':>7} {'sd ratio':>8} {'depth':>6} {'F':>5}")
+          f"{'flagged':>8} {'unflagged':>9} {'depth-flag':>10} {'ok-flag':>7} {'sd ratio':>8} {'unscaled':>8} "
+          f"{'depth':>6} {'F':>5}")
     for r in rows:
         print(f"{r['scene']:<34} {r['n']:>3} {r['success_rate']:>8.0%} {r['median_mtre_mm']:>9.3f} mm "
               f"{r.get('p90_mtre_mm', float('nan')):>6.2f} mm {r['median_time_s']:>7.2f} s "

@@ -55,7 +55,8 @@ def test_demo_quick(tmp_path):
     assert results["version"] == 1
     assert results["stages"]["phantom"]["n_markers"] == 11
     drr = results["stages"]["drr"]
-    assert drr["ap"]["ncc_fast_vs_exact"] > 0.9999 and drr["lateral"]["ncc_fast_vs_exact"] > 0.9999
+    # fast and exact are the same exact path up to float rounding
+    assert all(drr[v]["fast_vs_exact_max_abs_diff_rel"] < 1e-3 for v in ("ap", "lateral"))
     # a lateral ray crosses more tissue than an AP one (the block is wider than deep)
     assert drr["lateral"]["max_line_integral"] > drr["ap"]["max_line_integral"]
     kin = results["stages"]["kinematics"]

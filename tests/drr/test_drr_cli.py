@@ -44,7 +44,7 @@ def _pose_projector(sdd=800.0, size=(40, 48), spacing=4.0, pose=POSE):
 
 def test_npy_output_and_sidecar_match_the_api(ct_dir, tmp_path):
     out = tmp_path / "a.npy"
-    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd", 800, "--size", "40x48", "--spacing", 4,
+    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd-mm", 800, "--size", "40x48", "--spacing-mm", 4,
                   "--out", out)
     assert res.exit_code == 0, res.output
     xr = read_xray(tmp_path / "a.json")
@@ -59,7 +59,7 @@ def test_npy_output_and_sidecar_match_the_api(ct_dir, tmp_path):
 def test_tracker_from_ct_moves_the_ct(ct_dir, tmp_path):
     t = from_euler("z", [0.3], [20.0, -10.0, 5.0])
     write_transform(tmp_path / "t.json", t, "ct", "tracker")
-    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd", 800, "--size", "40x48", "--spacing", 4,
+    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd-mm", 800, "--size", "40x48", "--spacing-mm", 4,
                   "--tracker-from-ct", tmp_path / "t.json", "--out", tmp_path / "b.npy")
     assert res.exit_code == 0, res.output
     img = np.load(tmp_path / "b.npy")
@@ -71,7 +71,7 @@ def test_tracker_from_ct_moves_the_ct(ct_dir, tmp_path):
 @pytest.mark.parametrize("suffix", [".png", ".tif", ".dcm"])
 def test_other_formats(ct_dir, tmp_path, suffix):
     out = tmp_path / f"c{suffix}"
-    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd", 800, "--size", 32, "--spacing", 5,
+    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd-mm", 800, "--size", 32, "--spacing-mm", 5,
                   "--out", out, "--label", "vertebrae_L2", "--label", "vertebrae_L3")
     assert res.exit_code == 0, res.output
     assert out.exists() and (tmp_path / "c.json").exists()
@@ -89,13 +89,15 @@ def test_other_formats(ct_dir, tmp_path, suffix):
         xr = read_xray(tmp_path / "c.json")
         if suffix == ".png":
             lo, hi = __import__("json").loads((tmp_path / "c.json").read_text())["png_window"]
-            np.testing.assert_allclose(lo + xr.image / 255 * (hi - lo), ref, atol=(hi - lo) / 255)
+            # windowed on the body (the rays with a positive line integral): values outside saturate
+            np.testing.assert_allclose([lo, hi], np.percentile(ref[ref > 0], [0.5, 99.5]), rtol=1e-4)
+            np.testing.assert_allclose(lo + xr.image / 255 * (hi - lo), np.clip(ref, lo, hi), atol=(hi - lo) / 255)
         else:
             np.testing.assert_allclose(xr.image, ref, rtol=1e-6)
 
 
 def test_simulated_xray_output(ct_dir, tmp_path):
-    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd", 800, "--size", 24, "--spacing", 6,
+    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd-mm", 800, "--size", 24, "--spacing-mm", 6,
                   "--xray", "--i0", 5000, "--seed", 3, "--out", tmp_path / "x.npy")
     assert res.exit_code == 0, res.output
     xr = read_xray(tmp_path / "x.json")
@@ -108,9 +110,9 @@ def test_simulated_xray_output(ct_dir, tmp_path):
     (["--source-pose", "0,0,0,90,90,90"], "direction angles"),
     (["--source-pose", "1,2,3"], "6 comma-separated"),
     (["--size", "100000"], "limit"),
-    (["--spacing", "0"], "spacing"),
-    (["--spacing", "-1"], "spacing"),
-    (["--sdd", "-100"], "source-to-detector"),
+    (["--spacing-mm", "0"], "spacing"),
+    (["--spacing-mm", "-1"], "spacing"),
+    (["--sdd-mm", "-100"], "source-to-detector"),
     (["--out", "x.bmp"], "format"),
     (["--method", "best"], "method"),
 ])
@@ -147,7 +149,7 @@ def test_jit_cache_is_reused_by_a_second_process():
 
 
 def test_level_halves_the_image_and_the_sidecar_says_so(ct_dir, tmp_path):
-    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd", 800, "--size", "40x48", "--spacing", 4,
+    res = _invoke(ct_dir / "ct.nii.gz", "--source-pose", POSE, "--sdd-mm", 800, "--size", "40x48", "--spacing-mm", 4,
                   "--level", 1, "--out", tmp_path / "l.npy")
     assert res.exit_code == 0, res.output
     xr = read_xray(tmp_path / "l.json")

@@ -137,8 +137,11 @@ def test_xray_round_trip(tmp_path, image_name):
     path = write_xray(tmp_path / "shot.json", img, proj, image_name=image_name, kvp=80)
     xr = read_xray(path)
     assert isinstance(xr, XRay) and xr.values == "line_integral"
-    if image_name == "img.png":  # 8-bit: scaled to min..max
-        np.testing.assert_allclose(xr.image / 255 * (img.max() - img.min()) + img.min(), img, atol=0.02)
+    if image_name == "img.png":  # 8-bit: levels 0 and 255 stand for the sidecar's png_window
+        lo, hi = read_json(path)["png_window"]
+        np.testing.assert_allclose(lo, np.percentile(img, 0.5), rtol=1e-6)
+        np.testing.assert_allclose(hi, np.percentile(img, 99.5), rtol=1e-6)
+        np.testing.assert_allclose(xr.image / 255 * (hi - lo) + lo, np.clip(img, lo, hi), atol=(hi - lo) / 510 + 1e-6)
     else:
         np.testing.assert_array_equal(xr.image, img)
     p = xr.projector

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from carmnav.errors import InputError
+from carmnav.geometry import apply
 from carmnav.kinematics import (
     fit_circle,
     fit_ellipse,
@@ -68,7 +69,7 @@ def test_orbital_sweep_from_the_chain():
     q[:, 6] = 0.3
     marker_orbital = np.array([0.0, 40.0, -656.0])  # in the orbital frame
     fr = [dev.frames(qi)["orbital"] for qi in q]
-    pts = np.array([f[:3, :3] @ marker_orbital + f[:3, 3] for f in fr])
+    pts = np.array([apply(f, marker_orbital) for f in fr])
     pts += np.random.default_rng(2).normal(0, 0.1, pts.shape)
     fit = fit_orbital_sweep(pts)
     axis = fr[0][:3, 1]

@@ -9,6 +9,8 @@ from hypothesis import strategies as st
 from carmnav.errors import GeometryError, InputError
 from carmnav.kinematics import (
     JOINT_NAMES,
+    REACH_TOL_MM,
+    REACH_TOL_RAD,
     ets_frames,
     ik_beam,
     ik_pose,
@@ -101,7 +103,8 @@ def test_closed_form_finds_every_branch(a3):
         q = rng.uniform([-50, -50, -1, 0, -1.5, 0, -3, -1.4], [50, 50, 1, 450, 1.5, 200, 3, 1.4])
         t = dev.fk(q)
         wide = np.full(8, 1e9)
-        qs, pe, ae = K.beam_ik_fixed(t[:3, 3], t[:3, 2], q[:3].copy(), dev.params, -wide, wide, 0.0)
+        qs, pe, ae = K.beam_ik_fixed(t[:3, 3], t[:3, 2], q[:3].copy(), dev.params, -wide, wide, 0.0, REACH_TOL_MM,
+                                     REACH_TOL_RAD)
         assert len(qs) == _scan_roots(dev, t[:3, 3], t[:3, 2], q[:3])
         assert len(qs) >= 2
 

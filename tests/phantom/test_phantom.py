@@ -95,3 +95,15 @@ def test_attenuation_of_materials(phantom_coarse):
 def test_bad_config(kwargs):
     with pytest.raises(InputError):
         make_phantom(0, PhantomConfig(**kwargs))
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, "3", True])
+def test_seed_must_be_a_non_negative_integer(seed):
+    with pytest.raises(InputError, match="seed must be a non-negative integer"):
+        make_phantom(seed, PhantomConfig(spacing_mm=8.0))
+
+
+def test_save_below_a_file_is_an_input_error(tmp_path, phantom_coarse):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(InputError, match="afile.*existing file"):
+        phantom_coarse.save(tmp_path / "afile" / "ph")

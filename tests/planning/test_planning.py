@@ -148,14 +148,23 @@ def test_random_scenes_constraints_and_optimality(hand_xyz, radius, proj, cone):
         assert best.cost["total"] <= paper.cost["total"] + 1e-9
 
 
-def test_vectorised_cone_matches_xraycone():
+def test_batched_cone_distances_match_xraycone_point_by_point():
+    """The planner's batches ((M, P, 3) source-frame points of M candidate poses) give XRayCone's distances of
+    the same points, one pose at a time, in the tracker frame (XRayCone itself is checked against brute force in
+    tests/geometry/test_geometry_cone.py)."""
+    from carmnav.geometry import apply, from_rotvec, invert
+
     rng = np.random.default_rng(1)
-    p = rng.normal(size=(3000, 3)) * 150 + [0, 0, 400]
+    proj = Projector(900, (300, 200), (0.7, 1.1), principal_point_px=(90, 160))
+    poses = [from_rotvec(rng.normal(size=3), rng.normal(size=3) * 100) for _ in range(5)]
+    p_tracker = rng.normal(size=(600, 3)) * 150 + [0, 0, 400]
+    p_src = np.stack([apply(invert(t), p_tracker) for t in poses])  # (5, 600, 3)
     for shape in ("rectangular", "circular"):
-        cone = XRayCone.from_projector(Projector(900, (300, 200), (0.7, 1.1), principal_point_px=(90, 160)), shape)
-        ours = cone_signed_distance(p, cone_shape(Projector(900, (300, 200), (0.7, 1.1), principal_point_px=(90, 160)),
-                                                  shape))
-        assert np.allclose(ours, cone.signed_distance(p), atol=1e-9)
+        batch = cone_signed_distance(p_src, cone_shape(proj, shape))
+        assert batch.shape == (5, 600)
+        for k, t in enumerate(poses):
+            cone = XRayCone.from_projector(proj.with_pose(t), shape)
+            assert np.allclose(batch[k], cone.signed_distance(p_tracker), atol=1e-9)
 
 
 def test_vectorised_beam_frames_match_geometry():

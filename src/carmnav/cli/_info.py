@@ -43,3 +43,6 @@ def register(app: typer.Typer) -> None:
             for k, name in sorted(present.items()):
                 lt.add_row(str(k), name, str(count[k]))
             console.print(lt)
+            missing = getattr(lm, "missing_names_file", None)
+            if missing is not None:
+                console.print(f"no label names: the label names file {missing} is missing", soft_wrap=True)

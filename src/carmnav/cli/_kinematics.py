@@ -14,7 +14,7 @@ from carmnav.errors import FormatError, InputError
 
 def _parse_q(text: str, device):
     """A joint configuration file, or 8 comma-separated numbers (mm and deg, in joint order)."""
-    from carmnav.kinematics import IS_ANGLE, read_joints
+    from carmnav.kinematics import joints_from_user, read_joints
 
     p = Path(text)
     if p.suffix == ".json" or p.exists():
@@ -29,9 +29,18 @@ def _parse_q(text: str, device):
     if len(vals) != 8:
         raise InputError(f"--q needs 8 numbers (base_x_mm, base_y_mm, base_yaw_deg, lift_mm, swivel_deg, "
                          f"horizontal_mm, angular_deg, orbital_deg), got {len(vals)}")
-    q = np.array(vals)
-    q[IS_ANGLE] = np.radians(q[IS_ANGLE])
-    return q
+    return joints_from_user(vals)
+
+
+def _warn_limits(dev, q) -> None:
+    """One stderr warning per joint of q (mm, rad) outside the device's limits, in user units (mm, deg)."""
+    from carmnav.kinematics import JOINT_KEYS, LIMIT_TOL, joints_to_user
+
+    outside = ~((q >= dev.lower - LIMIT_TOL) & (q <= dev.upper + LIMIT_TOL))
+    user, lo, hi = joints_to_user(q), joints_to_user(dev.lower), joints_to_user(dev.upper)
+    for i in np.flatnonzero(outside):
+        typer.echo(f"carmnav: warning: {JOINT_KEYS[i]} = {user[i]:g} is outside the limits [{lo[i]:g}, {hi[i]:g}] "
+                   f"of {dev.name}; the pose is computed anyway (\"within_limits\": false)", err=True)
 
 
 def _emit(data: dict, out: Path | None) -> None:
@@ -61,6 +70,8 @@ def register(app: typer.Typer) -> None:
         inside = bool(dev.within_limits(qv))
         _emit({"device": dev.name, "joints": joints_to_dict(qv), "within_limits": inside,
                "base_from_source": dev.fk(qv), "frames": dev.frames(qv)}, out)
+        if not inside:
+            _warn_limits(dev, qv)
 
     @app.command()
     def ik(

@@ -28,6 +28,33 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
+def package_version() -> str:
+    """The installed package's version (importlib.metadata), else ``carmnav.__version__`` (a source tree)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("carmnav")
+    except PackageNotFoundError:
+        from carmnav import __version__
+
+        return __version__
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"carmnav {package_version()}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version,
+                                 help="Print the carmnav version and exit."),
+) -> None:
+    """Plan and guide a mobile C-arm so that one X-ray exposure gives the desired view."""
+
+
 for _name in COMMAND_MODULES:
     importlib.import_module(_name).register(app)
 

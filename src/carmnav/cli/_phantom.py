@@ -12,7 +12,8 @@ def register(app: typer.Typer) -> None:
     def phantom(
         out_dir: Path = typer.Argument(..., help="Folder to write ct.nii.gz, labels.nii.gz, labels.csv, "
                                        "markers.json and skin.ply into."),
-        seed: int = typer.Option(0, help="Random seed (vertebra sizes, lordosis, texture, marker layout)."),
+        seed: int = typer.Option(0, help="Random seed, a non-negative integer (vertebra sizes, lordosis, "
+                                 "texture, marker layout)."),
         spacing_mm: float = typer.Option(1.0, "--spacing-mm", help="Isotropic voxel spacing, mm."),
         n_markers: int = typer.Option(11, help="Number of skin fiducials."),
     ) -> None:

@@ -20,6 +20,36 @@ def _parse_xyz(text: str, what: str) -> list[float]:
     return vals
 
 
+def _parse_size(text: str) -> tuple[int, int]:
+    """``256`` or ``ROWSxCOLS`` (as ``carmnav drr --size``)."""
+    try:
+        vals = [int(p) for p in text.lower().replace("*", "x").split("x")]
+    except ValueError:
+        vals = []
+    if len(vals) == 1:
+        vals = vals * 2
+    if len(vals) != 2 or min(vals) < 1:
+        raise InputError(f"--size must be N or ROWSxCOLS pixels (e.g. 256 or 480x640), got {text!r}")
+    return vals[0], vals[1]
+
+
+def _check_choice(value: str, choices, option: str) -> str:
+    if value not in choices:
+        raise InputError(f"{option} must be one of {', '.join(choices)}, got {value!r}")
+    return value
+
+
+def _figure_format(path: Path) -> str:
+    """The format ``--figure`` writes, from its suffix; an unknown suffix is refused before planning."""
+    from carmnav.planning import FIGURE_FORMATS
+
+    fmt = FIGURE_FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        raise InputError(f"{path}: --figure must end in one of {', '.join(FIGURE_FORMATS)}, got "
+                         f"{path.suffix or 'no suffix'!r}")
+    return fmt
+
+
 def _parse_hand(text: str, i: int):
     """``x,y,z`` (a point), ``x,y,z,r`` (a sphere) or ``x0,y0,z0,x1,y1,z1,r`` (a forearm capsule), mm."""
     from carmnav.planning import Hand
@@ -66,20 +96,28 @@ def register(app: typer.Typer) -> None:
         surface: Path = typer.Option(None, help="Patient surface mesh (PLY), e.g. the appearance model's mesh.ply."),
         surface_frame: str = typer.Option("tracker", help="Frame of --surface: tracker or ct."),
         table: str = typer.Option(None, help="Table box xmin,ymin,zmin,xmax,ymax,zmax (mm, tracker frame)."),
-        sdd_mm: float = typer.Option(1000.0, help="Source-to-detector distance without --device."),
-        size: int = typer.Option(256, help="Detector pixels per side without --device."),
-        spacing_mm: float = typer.Option(1.0, help="Detector pixel spacing without --device."),
+        sdd_mm: float = typer.Option(1000.0, "--sdd-mm", help="Source-to-detector distance, mm, without --device."),
+        size: str = typer.Option("256", "--size", help="Detector size in pixels without --device: N or ROWSxCOLS."),
+        spacing_mm: float = typer.Option(1.0, "--spacing-mm", help="Detector pixel spacing, mm, without --device."),
         out: Path = typer.Option(..., help="Plan file to write (JSON)."),
-        figure: Path = typer.Option(None, help="PNG of the planning plane (cone, hands, candidates)."),
+        figure: Path = typer.Option(None, help="Figure of the planning plane (cone, hands, candidates): .png, "
+                                    ".jpg, .pdf or .svg (the suffix names the format)."),
         preview: Path = typer.Option(None, help="DRR at the planned pose (.png or .npy)."),
     ) -> None:
         """Plan the X-ray source pose for an ROI: beam through its centre, ALARA, hands out of the cone."""
         from carmnav.ct import load_labels, load_volume
         from carmnav.geometry import Projector
         from carmnav.io import read_transform
+        from carmnav.planning import CONE_SHAPES, METHODS, request_for_roi, write_plan
         from carmnav.planning import plan_view as run_plan
-        from carmnav.planning import request_for_roi, write_plan
 
+        # every choice is checked before the CT is read, whether or not it would be used
+        _check_choice(method, METHODS, "--method")
+        _check_choice(cone, CONE_SHAPES, "--cone")
+        _check_choice(reach, ("mobile", "fixed", "none"), "--reach")
+        _check_choice(surface_frame, ("tracker", "ct"), "--surface-frame")
+        fig_format = _figure_format(figure) if figure else None
+        rows_cols = _parse_size(size)
         ct_path = Path(ct)
         lab_path = labels or ct_path.parent / "labels.nii.gz"
         if not lab_path.exists():
@@ -97,7 +135,7 @@ def register(app: typer.Typer) -> None:
             t_base = read_transform(tracker_from_base, "base", "tracker")
             q_now = read_joints(current, default=dev.home)[0] if current else dev.home
         else:
-            projector = Projector(sdd_mm, (size, size), (spacing_mm, spacing_mm))
+            projector = Projector(sdd_mm, rows_cols, (spacing_mm, spacing_mm))
         view_kw = {"angle_deg": angle_deg}
         if axis:
             view_kw["axis_ct"] = _parse_xyz(axis, "--axis")
@@ -106,8 +144,6 @@ def register(app: typer.Typer) -> None:
             from carmnav.ct import read_ply
             from carmnav.planning import surface_from_mesh
 
-            if surface_frame not in ("tracker", "ct"):
-                raise InputError(f"--surface-frame must be tracker or ct, got {surface_frame!r}")
             pts, nrm = surface_from_mesh(read_ply(surface), t_ct if surface_frame == "ct" else None)
             extra.update(surface_points_mm=pts, surface_normals=nrm)
         if table:
@@ -127,15 +163,21 @@ def register(app: typer.Typer) -> None:
             device=dev, current_q=q_now, tracker_from_base=t_base, reach=reach if dev else "none", **view_kw, **extra,
         )
         result = run_plan(req, method=method, cone=cone)
-        write_plan(out, result)
+        inputs = {"ct": str(ct_path), "labels": str(lab_path), "roi": roi, "view": view, "image_up": image_up,
+                  "angle_deg": angle_deg, "axis_ct": view_kw.get("axis_ct"),
+                  "tracker_from_ct": None if tracker_from_ct is None else str(tracker_from_ct),
+                  "tracker_from_base": None if tracker_from_base is None else str(tracker_from_base),
+                  "surface": None if surface is None else str(surface),
+                  "surface_frame": surface_frame if surface else None}
+        write_plan(out, result, inputs=inputs)
         typer.echo(f"{result.method} plan ({result.mode}): source at distance {result.distance_mm:.1f} mm, tilt "
                    f"{np.degrees(result.tilt_rad):.2f} deg, cost {result.cost['total']:.4f} -> {out}")
         if figure:
-            from carmnav.ct import atomic_write
+            from carmnav.io import atomic_write
             from carmnav.planning import plan_figure
 
-            png = plan_figure(result, req, cone=cone)
-            atomic_write(figure, lambda p: p.write_bytes(png), suffix=".png")
+            data = plan_figure(result, req, cone=cone, format=fig_format)
+            atomic_write(figure, lambda p: p.write_bytes(data), suffix=figure.suffix)
         if preview:
             from carmnav.drr import render
             from carmnav.io import write_image

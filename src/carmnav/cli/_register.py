@@ -1,7 +1,8 @@
 """``carmnav register CT XRAY.json [XRAY2.json ...]``: the CT's pose in the tracker frame from X-rays.
 
 Exit codes: 0 converged; 1 the registration ran but did not converge, or (one view) its depth along the beam is
-unreliable (result.json is still written, with ``"converged"``, ``"depth_reliable"`` and the reason); 2 bad input.
+unreliable (result.json is still written, with ``"converged"``, ``"depth_reliable"`` and the reason); 2 bad input
+(also an ``--init`` file that is not ``from: ct, to: tracker``).
 """
 
 from __future__ import annotations
@@ -9,6 +10,23 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+
+
+def _read_initial(path: Path):
+    """The ``--init`` transform as tracker_from_ct: the file must say ``"from": "ct", "to": "tracker"``."""
+    from carmnav.errors import FormatError
+    from carmnav.io import read_json, read_transform
+
+    data = read_json(path, "transform file")
+    frm, to = data.get("from"), data.get("to")
+    if (frm, to) == ("ct", "tracker"):
+        return read_transform(path, expect_from="ct", expect_to="tracker")
+    if (frm, to) == ("tracker", "ct"):
+        raise FormatError(f"{path}: --init holds ct_from_tracker (from tracker to ct); registration needs "
+                          "tracker_from_ct: invert the matrix and swap \"from\" and \"to\" (from ct to tracker)")
+    raise FormatError(f"{path}: --init must be a transform from ct to tracker (tracker_from_ct), but the file says "
+                      f"from {frm!r} to {to!r}; write \"from\": \"ct\", \"to\": \"tracker\" with the CT's pose "
+                      "in the tracker frame")
 
 
 def register(app: typer.Typer) -> None:
@@ -33,7 +51,7 @@ def register(app: typer.Typer) -> None:
         """Register a CT to X-rays (intensity-based 2D/3D); write tracker_from_ct and overlay PNGs."""
         from carmnav.ct import load_labels, load_volume, roi
         from carmnav.errors import InputError
-        from carmnav.io import read_transform, read_xray, write_transform
+        from carmnav.io import read_xray, write_transform
         from carmnav.registration import prepared_volume, write_overlay
         from carmnav.registration import register as run_registration
 
@@ -41,9 +59,9 @@ def register(app: typer.Typer) -> None:
             raise InputError("--roi needs --labels (the label map the name refers to)")
         if only and roi_name is None:
             raise InputError("--only needs --roi (which structure to keep)")
+        initial = _read_initial(init) if init is not None else None
         volume = load_volume(ct)
         xr = [read_xray(p) for p in xrays]
-        initial = read_transform(init) if init is not None else None
         target = None
         mask = lab_names = None
         if roi_name is not None:
@@ -63,6 +81,9 @@ def register(app: typer.Typer) -> None:
         write_transform(out, res.tracker_from_ct, "ct", "tracker", **details, overlays=overlays,
                         ct=str(ct), xrays=[str(p) for p in xrays])
         typer.echo(f"{res.message}; {res.iterations} iterations, {res.time_s:.2f} s")
+        typer.echo("covariance: uncalibrated (a noise-model estimate, not a validated confidence region; "
+                   "covariance_calibrated false in the result)" if not res.covariance_calibrated else
+                   "covariance: calibrated")
         typer.echo(f"result: {out}")
         if not res.converged:
             typer.echo(f"carmnav: error: registration {res.message}; the result in {out} is not reliable "

@@ -6,16 +6,18 @@ direction cosines. ITK-based formats are LPS+; they are converted with ``ras_fro
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import gzip
 import os
 import re
-import tempfile
 import zlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from carmnav._atomic import atomic_write
 from carmnav.ct._volume import LabelMap, Volume
 from carmnav.errors import LabelError, VolumeFileError
 
@@ -225,13 +227,28 @@ def _check_metaimage_header(path: Path) -> None:
                                   f"needs {need} bytes of voxel data, the file holds {have}")
 
 
+@contextlib.contextmanager
+def _quiet_itk():
+    """Silence ITK's own warnings (printed straight to stderr, e.g. "No Series were found") while reading: the
+    readers turn every problem into one :class:`VolumeFileError` line, and the CLI prints only that."""
+    import SimpleITK as sitk
+
+    before = sitk.ProcessObject.GetGlobalWarningDisplay()
+    sitk.ProcessObject.SetGlobalWarningDisplay(False)
+    try:
+        yield
+    finally:
+        sitk.ProcessObject.SetGlobalWarningDisplay(before)
+
+
 def _read_itk(path: Path):
     import SimpleITK as sitk
 
     if _suffix(path) in (".mha", ".mhd"):
         _check_metaimage_header(path)
     try:
-        img = sitk.ReadImage(str(path))
+        with _quiet_itk():
+            img = sitk.ReadImage(str(path))
     except RuntimeError as e:
         raise VolumeFileError(f"{path}: not a readable image ({_itk_message(e)})") from None
     except MemoryError:
@@ -244,17 +261,20 @@ def _read_dicom_series(folder: Path):
 
     reader = sitk.ImageSeriesReader()
     try:
-        ids = reader.GetGDCMSeriesIDs(str(folder))
+        with _quiet_itk():
+            ids = reader.GetGDCMSeriesIDs(str(folder))
     except RuntimeError:
         ids = ()
     if not ids:
         raise VolumeFileError(f"{folder}: no DICOM series found in this folder")
     if len(ids) > 1:
         raise VolumeFileError(f"{folder}: {len(ids)} DICOM series found; put one series per folder")
-    files = reader.GetGDCMSeriesFileNames(str(folder), ids[0])
+    with _quiet_itk():
+        files = reader.GetGDCMSeriesFileNames(str(folder), ids[0])
     reader.SetFileNames(files)
     try:
-        img = reader.Execute()
+        with _quiet_itk():
+            img = reader.Execute()
     except RuntimeError as e:
         raise VolumeFileError(f"{folder}: DICOM series could not be read ({_itk_message(e)})") from None
     if img.GetDimension() == 3 and img.GetSize()[2] < 2:
@@ -301,39 +321,37 @@ def read_label_table(path) -> dict[int, str]:
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class _LoadedLabelMap(LabelMap):
+    """A :class:`LabelMap` read by :func:`load_labels`, which remembers the label names file it looked for when
+    that file was missing, so that an unknown name says so instead of "0 names known"."""
+
+    missing_names_file: Path | None = None
+
+    def id_of(self, name: str) -> int:
+        if not self.names and self.missing_names_file is not None:
+            raise LabelError(f"unknown label name {name!r}: the label map has no names because its label names file "
+                             f"is missing (looked for {self.missing_names_file}); write an id,name CSV table there")
+        return super().id_of(name)
+
+
 def load_labels(path, names=None) -> LabelMap:
-    """Load a label volume. ``names``: a dict id -> name, a CSV path, or None (a ``labels.csv`` beside it)."""
+    """Load a label volume. ``names``: a dict id -> name, a CSV path, or None (a ``labels.csv`` beside it; when
+    it is missing the map has no names, and looking one up says where the file was looked for)."""
     arr, affine = _read_array(path)
+    missing = None
     if names is None:
         csv_path = Path(path).parent / "labels.csv"
-        names = read_label_table(csv_path) if csv_path.exists() else {}
+        if csv_path.exists():
+            names = read_label_table(csv_path)
+        else:
+            names, missing = {}, csv_path
     elif isinstance(names, str | os.PathLike):
         names = read_label_table(names)
     if np.issubdtype(arr.dtype, np.floating):
         if not np.all(np.isfinite(arr)) or not np.all(arr == np.round(arr)):
             raise VolumeFileError(f"{path}: label values must be integers")
-    return LabelMap(arr.astype(np.int32), affine, names)
-
-
-def atomic_write(path, write_fn, suffix: str | None = None) -> Path:
-    """Write a file atomically: ``write_fn(tmp_path)`` writes to a temporary file in the same folder, which then
-    replaces ``path``. A failure leaves any existing file untouched."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    sfx = suffix if suffix is not None else "".join(path.suffixes) or ".tmp"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=sfx, dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        write_fn(Path(tmp))
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the user's usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return _LoadedLabelMap(arr.astype(np.int32), affine, names, missing_names_file=missing)
 
 
 def _save_array(arr, affine, path, dtype):

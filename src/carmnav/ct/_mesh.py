@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from carmnav.ct._io import atomic_write
+from carmnav._atomic import atomic_write
 from carmnav.ct._volume import Volume
 from carmnav.errors import InputError
 

@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 
 from carmnav.errors import LabelError, VolumeFileError
 
-__all__ = ["Volume", "LabelMap", "validate_affine"]
+__all__ = ["Volume", "LabelMap", "validate_affine", "CACHE_ENTRIES"]
+
+CACHE_ENTRIES = 8
+"""How many derived objects (e.g. prepared DRR volumes) a :class:`Volume` keeps; the least recently used go."""
 
 
 def validate_affine(ct_from_voxel, source: str = "volume") -> np.ndarray:
@@ -36,12 +45,16 @@ class Volume:
     hu : ndarray (I, J, K), float32 Hounsfield units, indexed by voxel (i, j, k).
     ct_from_voxel : 4x4 affine mapping voxel indices (centres at integers) to the CT frame (RAS+, mm),
         direction cosines included.
+
+    The volume owns one cache of objects derived from it (:meth:`cached`): other packages store and find them
+    there by a key that describes their inputs by content, never by object identity.
     """
 
     hu: np.ndarray
     ct_from_voxel: np.ndarray
     name: str = "volume"
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    _cache: OrderedDict = field(default_factory=OrderedDict, init=False, repr=False, compare=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         hu = np.asarray(self.hu)
@@ -65,6 +78,30 @@ class Volume:
     def shape(self) -> tuple[int, int, int]:
         return tuple(self.hu.shape)
 
+    def cached(self, key: Hashable, make: Callable[[], Any]) -> Any:
+        """The object derived from this volume under ``key``, made by ``make()`` on first use.
+
+        ``key`` must describe every input of ``make`` by value (numbers, strings, tuples, content fingerprints
+        such as :attr:`LabelMap.fingerprint`), never by ``id()``: an id is reused once its object is collected.
+        At most :data:`CACHE_ENTRIES` objects are kept (least recently used dropped). Thread-safe.
+        """
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+        value = make()
+        with self._lock:
+            value = self._cache.setdefault(key, value)
+            self._cache.move_to_end(key)
+            while len(self._cache) > CACHE_ENTRIES:
+                self._cache.popitem(last=False)
+        return value
+
+    def cache_keys(self) -> list:
+        """The keys :meth:`cached` holds now, least recently used first (for tests and diagnostics)."""
+        with self._lock:
+            return list(self._cache)
+
     @property
     def spacing(self) -> np.ndarray:
         """Voxel spacing (3,), mm, along i, j, k."""
@@ -79,12 +116,16 @@ class Volume:
         n = np.array(self.shape, dtype=float)
         ijk = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], dtype=float)
         ijk = ijk * n - 0.5
-        return ijk @ self.ct_from_voxel[:3, :3].T + self.ct_from_voxel[:3, 3]
+        from carmnav.geometry import apply  # here, not at import: carmnav.ct stays free of geometry's scipy
+
+        return apply(self.ct_from_voxel, ijk)
 
     def centre_ct(self) -> np.ndarray:
         """The CT-frame centre of the volume's box, mm."""
         c = (np.array(self.shape, dtype=float) - 1) / 2
-        return self.ct_from_voxel[:3, :3] @ c + self.ct_from_voxel[:3, 3]
+        from carmnav.geometry import apply
+
+        return apply(self.ct_from_voxel, c)
 
     def orientation_code(self) -> str:
         """Three letters (e.g. "RAS", "LAS") naming the CT direction each voxel axis points to."""
@@ -121,6 +162,18 @@ class LabelMap:
         object.__setattr__(self, "labels", lab)
         object.__setattr__(self, "ct_from_voxel", validate_affine(self.ct_from_voxel, "label map"))
         object.__setattr__(self, "names", {int(k): str(v) for k, v in self.names.items()})
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """A digest (hex) of the label array (dtype, shape, bytes), the affine and the names: equal for label maps
+        of equal content, different (up to SHA-256 collisions) otherwise. Computed once: ``labels`` is read-only."""
+        h = hashlib.sha256()
+        lab = np.ascontiguousarray(self.labels)
+        h.update(f"{lab.dtype.str}{lab.shape}".encode())
+        h.update(memoryview(lab).cast("B"))
+        h.update(np.ascontiguousarray(self.ct_from_voxel, dtype=np.float64).tobytes())
+        h.update(repr(sorted(self.names.items())).encode())
+        return h.hexdigest()
 
     def id_of(self, name: str) -> int:
         """Label id of a structure name; raises :class:`LabelError` listing close names when unknown."""

@@ -15,6 +15,7 @@ ROI = "vertebrae_L3"
 def run(ctx: DemoContext) -> StageResult:
     from carmnav.ct import roi
     from carmnav.drr import render
+    from carmnav.geometry import apply
     from carmnav.kinematics import load_device
     from carmnav.planning import (
         Hand,
@@ -35,26 +36,31 @@ def run(ctx: DemoContext) -> StageResult:
     t_base = demo_base_pose()
     pts, nrm = surface_from_mesh(ph.skin_mesh(), room.tracker_from_ct)
     centre = roi(ph.labels, ROI).centre_ct
-    c_tr = t_ct[:3, :3] @ centre + t_ct[:3, 3]
+    c_tr = apply(t_ct, centre)
     # the surgeon's hand and forearm above the back, reaching towards the ROI
     hand = Hand(c_tr + [40, 90, 135], c_tr + [200, 300, 215], radius_mm=40, name="right hand")
     common = dict(hands=[hand], surface_points_mm=pts, surface_normals=nrm,
                   table=Table(room.table_min_mm, room.table_max_mm), near_mm=300.0, far_mm=450.0, device=device,
                   tracker_from_base=t_base, current_q=device.home)
     req = request_for_roi(ph.labels, ROI, t_ct, device.projector(np.eye(4)), view="ap", **common)
-    # the Arcadis Varic images through a round image intensifier: a circular cone
+    # the Arcadis Varic images through a round image intensifier: a circular cone. The first call compiles the
+    # kinematics kernels (numba JIT): it is timed on its own and the plans shown are the warm calls after it.
+    cold_s = plan_view(req, method="optimal", cone="circular").time_s
     plans = {m: plan_view(req, method=m, cone="circular") for m in ("paper", "optimal")}
     best = plans["optimal"]
     unc = None
+    calibrated = bool(ctx.state.get("tracker_from_ct_cov_calibrated", False))
     if "tracker_from_ct_cov" in ctx.state:
-        # The registration covariance is optimistic: the actual spread was up to 4x its predicted std over the
-        # 50-case benchmark (benchmarks/README_registration.md), so inflate it by 4^2 before propagating.
-        unc = plan_uncertainty(best, t_ct, centre, cov_ct=16.0 * np.asarray(ctx.state["tracker_from_ct_cov"]),
+        # The registration covariance goes in as registration reported it. Until it is calibrated on validation
+        # cases (registration's covariance_calibrated flag), the predicted spread is labelled uncalibrated.
+        unc = plan_uncertainty(best, t_ct, centre, cov_ct=np.asarray(ctx.state["tracker_from_ct_cov"]),
                                cov_source=np.diag([1e-6] * 3 + [0.25] * 3),
                                roi_normal_ct=roi(ph.labels, ROI).axes_ct[:, 1])
+        unc["calibrated"] = calibrated
     out = ctx.out_dir / "planning"
-    write_plan(out / "plan.json", best, unc)
-    write_plan(out / "plan_paper.json", plans["paper"])
+    inputs = {"roi": ROI, "view": "ap", "image_up": "superior"}
+    write_plan(out / "plan.json", best, unc, inputs=inputs)
+    write_plan(out / "plan_paper.json", plans["paper"], inputs=inputs)
     proj = best.projector.downsampled(4 if ctx.quick else 2)
     from carmnav.planning._clearance import field_mask
 
@@ -62,6 +68,7 @@ def run(ctx: DemoContext) -> StageResult:
     results = {
         "roi": ROI,
         "plan_file": "planning/plan.json",
+        "first_call_time_s": cold_s,
         **{m: {"mode": p.mode, "distance_mm": p.distance_mm, "tilt_deg": float(np.degrees(p.tilt_rad)),
                "cost": p.cost["total"], "hand_clearance_mm": p.clearances_mm["hand_0"], "time_s": p.time_s,
                "fixed_base_reachable": p.joints_fixed_base["reachable"],
@@ -70,22 +77,30 @@ def run(ctx: DemoContext) -> StageResult:
     if unc is not None:
         results["uncertainty"] = {"roi_shift_px_95": unc["roi_shift_px_95"],
                                   "roi_shift_mm_at_roi_std": unc["roi_shift_mm_at_roi_std"].tolist(),
-                                  "beam_angle_std_deg": unc.get("beam_angle_std_deg")}
+                                  "beam_angle_std_deg": unc.get("beam_angle_std_deg"),
+                                  "calibrated": calibrated}
     moves = ", ".join(f"{m['joint']} {m['delta']:+.1f}" for m in best.joints_mobile_base["moves"])
     table = {f"{m}: mode": p.mode for m, p in plans.items()}
     for m, p in plans.items():
         table[f"{m}: distance (mm) / tilt (deg)"] = f"{p.distance_mm:.1f} / {np.degrees(p.tilt_rad):.2f}"
         table[f"{m}: cost"] = round(p.cost["total"], 4)
         table[f"{m}: hand clearance (mm)"] = round(p.clearances_mm["hand_0"], 1)
-        table[f"{m}: time (ms)"] = round(1000 * p.time_s, 1)
+        table[f"{m}: time (ms, warm)"] = round(1000 * p.time_s, 1)
+    table["first planning call, with JIT compilation (ms)"] = round(1000 * cold_s, 1)
     table["optimal: moves (mobile base, base first)"] = moves
+    if unc is not None:
+        label = "" if calibrated else " (uncalibrated: registration's covariance as reported)"
+        table[f"predicted ROI shift, 95 % radius (px){label}"] = round(unc["roi_shift_px_95"], 2)
     section = Section(
         "Reference-pose planning",
         text=(f"AP view of {ROI}: beam through its centre along its anatomical AP axis, source distance in [300, "
               "450] mm, head at the top of the image, the surgeon's hand and forearm (a 40 mm capsule) at least 20 mm "
               "outside the X-ray cone (circular: an image intensifier), the "
               "tube and detector housings clear of the skin and the table, reachable by the Arcadis Varic model. "
-              "The paper's Algorithm 1 and the default constrained optimisation, side by side."),
+              "The paper's Algorithm 1 and the default constrained optimisation, side by side. Times are warm "
+              "calls, after one first call that includes the JIT compilation of the kinematics (shown apart)."
+              + ("" if unc is None or calibrated else " The predicted ROI shift propagates registration's "
+                 "covariance as reported: it is uncalibrated (not yet checked against validation cases).")),
         tables=[("plans", table)],
         figures=[(f"{m} method: the plane of the hand and the beam (cone, candidates, chosen source)",
                   plan_figure(p, req, cone="circular")) for m, p in plans.items()]

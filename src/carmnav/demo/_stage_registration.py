@@ -1,4 +1,7 @@
-"""Demo stage: register the phantom CT into the tracker frame from a simulated biplane pair (PA + lateral)."""
+"""Demo stage: register the phantom CT into the tracker frame from a simulated biplane pair (AP + lateral).
+
+View names are those of :mod:`carmnav.planning` (``view_direction("ap")``: source anterior, beam anterior to
+posterior; ``"lateral"``), as :data:`VIEW_NAMES` gives them for the two exposures."""
 
 from __future__ import annotations
 
@@ -9,13 +12,14 @@ from carmnav.report import Section, image_panel
 
 NAME = "registration"
 ROI = "vertebrae_L3"
+VIEW_NAMES = ("AP", "lateral")  # carm_view lao 0 (source anterior, beam -y) and 90: planning's "ap" and "lateral"
 
 
 def run(ctx: DemoContext) -> StageResult:
     from carmnav.ct import roi
     from carmnav.demo._room import default_room
     from carmnav.drr import render
-    from carmnav.geometry import rotation_angle
+    from carmnav.geometry import apply, rotation_angle
     from carmnav.registration import carm_view, mtre, overlay_image, perturb, prepared_volume, register, simulate_views
 
     ph = ctx.state["phantom"]
@@ -23,9 +27,8 @@ def run(ctx: DemoContext) -> StageResult:
     truth = room.tracker_from_ct
     r = roi(ph.labels, ROI)
     lab = ph.labels
-    target_ct = (np.argwhere(lab.labels == lab.id_of(ROI))[::5] @ lab.ct_from_voxel[:3, :3].T
-                 + lab.ct_from_voxel[:3, 3])
-    centre_tr = truth[:3, :3] @ r.centre_ct + truth[:3, 3]
+    target_ct = apply(lab.ct_from_voxel, np.argwhere(lab.labels == lab.id_of(ROI))[::5])
+    centre_tr = apply(truth, r.centre_ct)
     size, px = ((128, 128), 1.6) if ctx.quick else ((256, 256), 0.8)
     # Views set up in the CT frame (AP and lateral of the patient), then placed in the tracker by the true pose.
     projectors = []
@@ -42,12 +45,13 @@ def run(ctx: DemoContext) -> StageResult:
     e0, e1, e2 = (mtre(t, truth, target_ct) for t in (init, single.tracker_from_ct, res.tracker_from_ct))
     ctx.state["tracker_from_ct"] = res.tracker_from_ct
     ctx.state["tracker_from_ct_cov"] = res.covariance
+    ctx.state["tracker_from_ct_cov_calibrated"] = res.covariance_calibrated
     sd = np.sqrt(np.diag(res.covariance_centre))
     figs = []
     for k, (img, p) in enumerate(xrays):
         before = render(vol, init, p)
         after = render(vol, res.tracker_from_ct, p)
-        figs.append((f"X-ray {k} ({'PA' if k == 0 else 'lateral'}) with DRR edges: initial pose, registered pose.",
+        figs.append((f"X-ray {k} ({VIEW_NAMES[k]}) with DRR edges: initial pose, registered pose.",
                      image_panel([("initial", overlay_image(img, before)), ("registered", overlay_image(img, after))])))
     results = {
         "roi": ROI,
@@ -59,23 +63,26 @@ def run(ctx: DemoContext) -> StageResult:
         "single_view": {"mtre_mm": e1, "converged": bool(single.converged), "time_s": single.time_s},
         "tracker_from_ct": res.tracker_from_ct.tolist(),
         "tracker_from_ct_cov": res.covariance.tolist(),
+        "covariance_calibrated": bool(res.covariance_calibrated),
+        "view_names": list(VIEW_NAMES),
         "std_about_roi_centre": {"rotation_deg": np.degrees(sd[:3]).tolist(), "translation_mm": sd[3:].tolist()},
     }
     section = Section(
         "Registration (CT to tracker, intensity-based 2D/3D)",
-        text=(f"Simulated PA and lateral exposures of the phantom at its true pose (exact line integrals, Poisson "
-              f"noise, 20 % scatter blur), registered from a start {e0:.1f} mm mTRE off over {ROI}. Biplane: "
-              f"mTRE {e2:.2f} mm in {res.time_s:.1f} s ({res.message}). One view (PA): mTRE {e1:.2f} mm (depth "
-              "along the beam is its weak direction). The planning stage uses the registered pose and its "
-              "covariance."),
+        text=(f"Simulated {VIEW_NAMES[0]} and {VIEW_NAMES[1]} exposures of the phantom at its true pose (exact "
+              f"line integrals, Poisson noise, 20 % scatter blur), registered from a start {e0:.1f} mm mTRE off "
+              f"over {ROI}. Biplane: mTRE {e2:.2f} mm in {res.time_s:.1f} s ({res.message}). One view "
+              f"({VIEW_NAMES[0]}): mTRE {e1:.2f} mm (depth along the beam is its weak direction). The planning "
+              "stage uses the registered pose and its covariance, which is uncalibrated (a noise-model estimate; "
+              "the benchmark measured the actual spread at several times its std)."),
         tables=[("registration", {
             "initial mTRE (mm)": round(e0, 2),
             "biplane mTRE (mm)": round(e2, 3),
             "single-view mTRE (mm)": round(e1, 3),
             "biplane time (s)": round(res.time_s, 2),
             "final NCC per view": [round(v, 4) for v in res.ncc],
-            "1-sigma about the ROI centre, rotation (deg)": np.round(np.degrees(sd[:3]), 3).tolist(),
-            "1-sigma about the ROI centre, translation (mm)": np.round(sd[3:], 3).tolist(),
+            "1-sigma about the ROI centre, rotation (deg; uncalibrated)": np.round(np.degrees(sd[:3]), 3).tolist(),
+            "1-sigma about the ROI centre, translation (mm; uncalibrated)": np.round(sd[3:], 3).tolist(),
         })],
         figures=figs,
     )

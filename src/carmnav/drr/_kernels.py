@@ -206,6 +206,41 @@ def _joseph_ray(flat, first, last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm
     return acc * length_mm / abs(dm)
 
 
+@njit(cache=True, inline="always")
+def _siddon_axis(s, d, t0, t1, n):
+    """Siddon's start on one axis (padded coordinates): (voxel index at t0, parameter of the next boundary
+    crossing after t0, parameter step between crossings, index step).
+
+    For a ray moving along the axis the index is the voxel whose exit boundary is that next crossing, so index and
+    crossings stay consistent whatever the rounding of the entry point. The index may lie one voxel outside the
+    box when the ray enters within rounding of a face (the kernels' copy is padded: it reads the edge voxel, over
+    a vanishing length). An axis the ray does not move along takes the voxel at the middle of [t0, t1].
+    """
+    big = 1e300
+    if abs(d) < _EPS_DIR:
+        idx = int(math.floor(s + 0.5 * (t0 + t1) * d + 0.5))
+        return min(max(idx, PAD), n + PAD - 1), big, big, 0
+    p = s + t0 * d
+    dt = 1.0 / abs(d)
+    if d > 0:
+        nb = math.floor(p + 0.5) + 0.5  # first boundary at or above p
+        tn = (nb - s) / d
+        if tn <= t0:
+            nb += 1.0
+            tn += dt
+        idx = int(nb - 0.5)
+        sg = 1
+    else:
+        nb = math.ceil(p - 0.5) - 0.5  # first boundary at or below p
+        tn = (nb - s) / d
+        if tn <= t0:
+            nb -= 1.0
+            tn += dt
+        idx = int(nb + 0.5)
+        sg = -1
+    return min(max(idx, PAD - 1), n + PAD), tn, dt, sg
+
+
 @njit(cache=True)
 def _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
     """Exact radiological path of one ray: sum of mu(voxel) x (mm length of the ray inside the voxel).
@@ -215,41 +250,13 @@ def _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
     t0, t1 = _clip(sx, sy, sz, dx, dy, dz, n0, n1, n2)
     if t1 <= t0:
         return 0.0
-    big = 1e300
-    # Per axis: parameter of the next voxel-boundary crossing after t0 and the parameter step between crossings.
-    tn0, dt0, sg0 = big, big, 0
-    tn1, dt1, sg1 = big, big, 0
-    tn2, dt2, sg2 = big, big, 0
-    if abs(dx) >= _EPS_DIR:
-        sg0 = 1 if dx > 0 else -1
-        dt0 = 1.0 / abs(dx)
-        p = sx + t0 * dx
-        nb = math.floor(p + 0.5) + 0.5 if dx > 0 else math.ceil(p - 0.5) - 0.5
-        tn0 = (nb - sx) / dx
-        if tn0 <= t0:
-            tn0 += dt0
-    if abs(dy) >= _EPS_DIR:
-        sg1 = 1 if dy > 0 else -1
-        dt1 = 1.0 / abs(dy)
-        p = sy + t0 * dy
-        nb = math.floor(p + 0.5) + 0.5 if dy > 0 else math.ceil(p - 0.5) - 0.5
-        tn1 = (nb - sy) / dy
-        if tn1 <= t0:
-            tn1 += dt1
-    if abs(dz) >= _EPS_DIR:
-        sg2 = 1 if dz > 0 else -1
-        dt2 = 1.0 / abs(dz)
-        p = sz + t0 * dz
-        nb = math.floor(p + 0.5) + 0.5 if dz > 0 else math.ceil(p - 0.5) - 0.5
-        tn2 = (nb - sz) / dz
-        if tn2 <= t0:
-            tn2 += dt2
-    # The first voxel: the one that contains the midpoint of the first segment.
-    tfirst = min(tn0, tn1, tn2, t1)
-    tm = 0.5 * (t0 + tfirst)
-    i = min(max(int(math.floor(sx + tm * dx + 0.5)), PAD), n0 + PAD - 1)
-    j = min(max(int(math.floor(sy + tm * dy + 0.5)), PAD), n1 + PAD - 1)
-    k = min(max(int(math.floor(sz + tm * dz + 0.5)), PAD), n2 + PAD - 1)
+    # Per axis: the voxel at t0, the parameter of its exit boundary (the next crossing after t0) and the parameter
+    # step between crossings. The voxel index is derived from that boundary, never rounded separately: where the
+    # ray enters exactly on a voxel boundary, rounding the entry point and the boundary independently could put
+    # the index one voxel ahead of the crossings for the whole run.
+    i, tn0, dt0, sg0 = _siddon_axis(sx, dx, t0, t1, n0)
+    j, tn1, dt1, sg1 = _siddon_axis(sy, dy, t0, t1, n1)
+    k, tn2, dt2, sg2 = _siddon_axis(sz, dz, t0, t1, n2)
     tc = t0
     acc = 0.0
     while tc < t1:

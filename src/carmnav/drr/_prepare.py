@@ -182,6 +182,28 @@ def _pool(vol: DRRVolume, steps: int, level: int) -> DRRVolume:
     return DRRVolume(pooled, vol.ct_from_voxel @ old_from_new, level, f"{vol.description}, level {level}")
 
 
+def _cache_key(mask, labels, hu_threshold, hu_range, mu_water_per_mm, crop) -> tuple:
+    """The options of :func:`prepare` by value (a LabelMap by its content fingerprint, label names order-free), or
+    None when they cannot be cached: a mask array (it may change in place) or options prepare() will refuse."""
+    if mask is None:
+        mask_key = None
+    elif isinstance(mask, LabelMap):
+        mask_key = ("labelmap", mask.fingerprint)
+    else:
+        return None
+    if isinstance(labels, list | tuple | set | frozenset):
+        labels_key = tuple(sorted({repr(x) for x in labels}))
+    else:
+        labels_key = None if labels is None else (repr(labels),)
+    try:
+        hr_key = None if hu_range is None else tuple(float(x) for x in hu_range)
+        ht_key = None if hu_threshold is None else float(hu_threshold)
+        mw_key = float(mu_water_per_mm)
+    except (TypeError, ValueError):
+        return None
+    return ("drr.prepare", mask_key, labels_key, ht_key, hr_key, mw_key, bool(crop))
+
+
 def _mask_array(volume: Volume, mask, labels) -> np.ndarray | None:
     """A boolean (I, J, K) mask from an array, or from a LabelMap and label names/ids."""
     if mask is None:
@@ -217,6 +239,7 @@ def prepare(
     hu_range: tuple[float, float] | None = None,
     mu_water_per_mm: float = MU_WATER_PER_MM,
     crop: bool = True,
+    cache: bool = False,
 ) -> DRRVolume:
     """Attenuation of ``volume`` ready for :func:`carmnav.drr.render`.
 
@@ -228,9 +251,17 @@ def prepare(
     mu_water_per_mm : attenuation of water, 1/mm (mu = mu_water * (1 + HU / 1000), clipped at 0).
     crop : crop to the bounding box of voxels with mu > 0 (plus one voxel), which shortens every ray; the
         rendered image does not change.
+    cache : return the preparation kept in ``volume``'s cache (:meth:`carmnav.ct.Volume.cached`) for the same
+        options, making it on first use, so that its layouts and pyramid levels are reused too. The key holds
+        the options by value and a LabelMap by its content (:attr:`carmnav.ct.LabelMap.fingerprint`); a mask
+        given as an array is never cached (it may change in place): it is prepared again.
     """
     if not isinstance(volume, Volume):
         raise InputError(f"prepare() needs a carmnav.ct.Volume, got {type(volume).__name__}")
+    key = _cache_key(mask, labels, hu_threshold, hu_range, mu_water_per_mm, crop) if cache else None
+    if key is not None:
+        return volume.cached(key, lambda: prepare(volume, mask=mask, labels=labels, hu_threshold=hu_threshold,
+                                                  hu_range=hu_range, mu_water_per_mm=mu_water_per_mm, crop=crop))
     mw = float(mu_water_per_mm)
     if not np.isfinite(mw) or mw <= 0:
         raise InputError(f"mu_water_per_mm must be a positive number, got {mu_water_per_mm}")

@@ -26,25 +26,16 @@ METHODS = {"fast": METHOD_RUNS, "runs": METHOD_RUNS, "joseph": METHOD_JOSEPH, "e
 
 
 def _as_drr_volume(volume, mask, labels, hu_threshold, hu_range, mu_water_per_mm) -> DRRVolume:
-    """The prepared volume: ``volume`` itself, or :func:`prepare` of it (cached on the Volume when possible)."""
+    """The prepared volume: ``volume`` itself, or :func:`prepare` of it (kept in the Volume's own cache, keyed by
+    the options' values; a mask array is prepared each call: use prepare() to reuse it)."""
     if isinstance(volume, DRRVolume):
         if mask is not None or labels is not None or hu_threshold is not None or hu_range is not None:
             raise InputError("mask, labels, hu_threshold and hu_range belong to prepare(); this volume is prepared")
         return volume
     if not isinstance(volume, Volume):
         raise InputError(f"render() needs a carmnav.ct.Volume or a prepared DRRVolume, got {type(volume).__name__}")
-    if isinstance(mask, np.ndarray):  # arrays are not hashable: prepare each call (use prepare() to reuse)
-        return prepare(volume, mask=mask, labels=labels, hu_threshold=hu_threshold, hu_range=hu_range,
-                       mu_water_per_mm=mu_water_per_mm)
-    lab_key = tuple(labels) if isinstance(labels, list | tuple | set) else labels
-    hr_key = None if hu_range is None else tuple(float(x) for x in hu_range)
-    key = ("drr.prepare", mask, lab_key, hu_threshold, hr_key, float(mu_water_per_mm))
-    prepared = volume._cache.get(key)
-    if prepared is None:
-        prepared = prepare(volume, mask=mask, labels=labels, hu_threshold=hu_threshold, hu_range=hu_range,
-                           mu_water_per_mm=mu_water_per_mm)
-        volume._cache[key] = prepared
-    return prepared
+    return prepare(volume, mask=mask, labels=labels, hu_threshold=hu_threshold, hu_range=hu_range,
+                   mu_water_per_mm=mu_water_per_mm, cache=True)
 
 
 def _poses(tracker_from_ct) -> np.ndarray:

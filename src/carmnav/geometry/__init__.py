@@ -10,6 +10,7 @@ from carmnav.geometry._projector import MAX_DETECTOR_PIXELS, Projector
 from carmnav.geometry._source_pose import (
     SourcePose,
     beam_frame,
+    beam_frames,
     source_pose_from_transform,
     transform_from_source_pose,
 )
@@ -35,6 +36,7 @@ __all__ = [
     "apply",
     "apply_direction",
     "beam_frame",
+    "beam_frames",
     "check_rigid",
     "fit_rigid",
     "fit_similarity",

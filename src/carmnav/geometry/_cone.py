@@ -20,23 +20,16 @@ __all__ = ["XRayCone"]
 
 
 def _dist_to_ray(p, d):
-    """Distance from points p (N, 3) to the ray {t d, t >= 0}, d unit."""
+    """Distance from points p (..., 3) to the ray {t d, t >= 0}, d unit (3,)."""
     t = np.maximum(p @ d, 0.0)
-    return np.linalg.norm(p - t[:, None] * d, axis=1)
+    return np.linalg.norm(p - t[..., None] * d, axis=-1)
 
 
-def _dist_to_wedge(p, e0, e1):
-    """Distance from points p (N, 3) to the planar wedge spanned by unit rays e0, e1 from the origin."""
-    n = np.cross(e0, e1)
-    n /= np.linalg.norm(n)
-    h = p @ n
-    q = p - h[:, None] * n
-    # q inside the wedge iff it is a non-negative combination of e0 and e1.
-    m = np.stack([e0, e1], axis=1)  # (3, 2)
-    coef, *_ = np.linalg.lstsq(m, q.T, rcond=None)
-    inside = np.all(coef >= 0, axis=0)
-    d_edges = np.minimum(_dist_to_ray(p, e0), _dist_to_ray(p, e1))
-    return np.where(inside, np.abs(h), d_edges)
+def _wedge_contains(q, e0, e1):
+    """Whether in-plane points q (..., 3) are non-negative combinations of the unit rays e0 and e1."""
+    g = np.array([[e0 @ e0, e0 @ e1], [e0 @ e1, e1 @ e1]])
+    coef = np.stack([q @ e0, q @ e1], axis=-1) @ np.linalg.inv(g).T
+    return np.all(coef >= -1e-12, axis=-1)
 
 
 @dataclass(frozen=True)
@@ -72,6 +65,11 @@ class XRayCone:
             return cls(projector.tracker_from_source, radius_mm=float(radius_mm), centre_source=np.array([0, 0, sdd]))
         raise GeometryError(f"unknown cone shape {shape!r}; use 'rectangular' or 'circular'")
 
+    @property
+    def kind(self) -> str:
+        """"rectangular" (a pyramid through the detector corners) or "circular" (a disc's cone)."""
+        return "rectangular" if self.corners_source is not None else "circular"
+
     def _to_source(self, p_tracker):
         return apply(invert(self.tracker_from_source), np.atleast_2d(np.asarray(p_tracker, dtype=float)))
 
@@ -81,7 +79,14 @@ class XRayCone:
 
     def signed_distance(self, p_tracker) -> np.ndarray:
         """Signed distance (N,), mm, to the cone surface: negative inside the beam."""
-        p = self._to_source(p_tracker)
+        return self.signed_distance_source(self._to_source(p_tracker))
+
+    def signed_distance_source(self, p_source) -> np.ndarray:
+        """Signed distance (...,), mm, of source-frame points (..., 3) to the cone surface: negative inside.
+
+        The pose is not used: this is the form for large batches of points already in the source frame (the
+        planner evaluates many candidate poses at once this way)."""
+        p = np.asarray(p_source, dtype=float)
         if self.corners_source is not None:
             return self._signed_distance_pyramid(p)
         return self._signed_distance_circular(p)
@@ -89,16 +94,20 @@ class XRayCone:
     def _signed_distance_pyramid(self, p):
         c = self.corners_source
         e = c / np.linalg.norm(c, axis=1, keepdims=True)
-        dist = np.full(len(p), np.inf)
-        inside = np.ones(len(p), dtype=bool)
+        axis = e.mean(axis=0)
+        dist = np.full(p.shape[:-1], np.inf)
+        inside = np.ones(p.shape[:-1], dtype=bool)
         for i in range(4):
             e0, e1 = e[i], e[(i + 1) % 4]
-            dist = np.minimum(dist, _dist_to_wedge(p, e0, e1))
             n = np.cross(e0, e1)  # outward or inward depending on winding; fix by the axis
-            axis = e.mean(axis=0)
+            n /= np.linalg.norm(n)
             if n @ axis < 0:
                 n = -n
-            inside &= p @ n >= 0
+            h = p @ n
+            inside &= h >= 0
+            q = p - h[..., None] * n
+            d_edges = np.minimum(_dist_to_ray(p, e0), _dist_to_ray(p, e1))
+            dist = np.minimum(dist, np.where(_wedge_contains(q, e0, e1), np.abs(h), d_edges))
         return np.where(inside, -dist, dist)
 
     def _signed_distance_circular(self, p):
@@ -106,8 +115,8 @@ class XRayCone:
         axis = centre / np.linalg.norm(centre)
         half = np.arctan2(self.radius_mm, np.linalg.norm(centre))
         z = p @ axis
-        rho = np.linalg.norm(p - z[:, None] * axis, axis=1)
+        rho = np.linalg.norm(p - z[..., None] * axis, axis=-1)
         along_generator = rho * np.sin(half) + z * np.cos(half)
         d_surface = rho * np.cos(half) - z * np.sin(half)
-        d_apex = np.linalg.norm(p, axis=1)
+        d_apex = np.linalg.norm(p, axis=-1)
         return np.where(along_generator >= 0, d_surface, d_apex)

@@ -19,7 +19,7 @@ import numpy as np
 from carmnav.errors import GeometryError
 from carmnav.geometry._transforms import check_rigid, make_transform
 
-__all__ = ["SourcePose", "beam_frame", "source_pose_from_transform", "transform_from_source_pose"]
+__all__ = ["SourcePose", "beam_frame", "beam_frames", "source_pose_from_transform", "transform_from_source_pose"]
 
 
 @dataclass(frozen=True)
@@ -63,23 +63,48 @@ def _unit(direction) -> np.ndarray:
     return d / n
 
 
+def beam_frames(directions, roll_rad=0.0) -> np.ndarray:
+    """Rotations ``tracker_from_source`` (M, 3, 3) whose +z columns are the unit beams ``directions`` (M, 3),
+    each turned by its ``roll_rad`` (scalar or (M,)) about the beam. The one beam-frame formula of carmnav:
+    :func:`beam_frame` and the planner's candidate batches both call it.
+
+    Axis-angle form R = c I + s [a]x + (1 - c) a a^T with c = d_z, s = |z x d| and unit axis a = z x d / s.
+    Every term is computed without cancellation, so R stays orthonormal to rounding even for beams just off
+    straight down (the Rodrigues form with 1 / (1 + c) loses about 1e-6 of orthonormality at 1e-5 rad). For a
+    vertical beam (s = 0) the axis is taken as tracker +x: the identity going up, a turn of pi about +x going down.
+    """
+    d = np.asarray(directions, dtype=float)
+    if d.ndim != 2 or d.shape[1] != 3:
+        raise GeometryError(f"beam directions must be an (M, 3) array, got shape {d.shape}")
+    n = np.linalg.norm(d, axis=1)
+    if not np.all(np.isfinite(n)) or np.any(n < 1e-12):
+        k = int(np.flatnonzero(~(np.isfinite(n) & (n >= 1e-12)))[0])
+        raise GeometryError(f"beam direction {d[k].tolist()} is zero or not finite")
+    d = d / n[:, None]
+    m = len(d)
+    c = d[:, 2]
+    s = np.hypot(d[:, 0], d[:, 1])
+    vertical = s == 0.0
+    s_safe = np.where(vertical, 1.0, s)
+    a = np.zeros((m, 3))
+    a[:, 0] = np.where(vertical, 1.0, -d[:, 1] / s_safe)
+    a[:, 1] = np.where(vertical, 0.0, d[:, 0] / s_safe)
+    ax = np.zeros((m, 3, 3))
+    ax[:, 0, 2], ax[:, 1, 2] = a[:, 1], -a[:, 0]
+    ax[:, 2, 0], ax[:, 2, 1] = -a[:, 1], a[:, 0]
+    r0 = (c[:, None, None] * np.eye(3) + s[:, None, None] * ax
+          + (1.0 - c)[:, None, None] * a[:, :, None] * a[:, None, :])
+    roll = np.broadcast_to(np.asarray(roll_rad, dtype=float), (m,))
+    cr, sr = np.cos(roll), np.sin(roll)
+    rz = np.zeros((m, 3, 3))
+    rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = cr, -sr, sr, cr, 1.0
+    return r0 @ rz
+
+
 def beam_frame(direction, roll_rad: float = 0.0) -> np.ndarray:
-    """3x3 rotation ``tracker_from_source`` whose +z column is the unit beam ``direction``, with ``roll_rad``."""
-    d = _unit(direction)
-    # Axis-angle form R = c I + s [a]x + (1 - c) a a^T with c = d_z, s = |z x d| and unit axis a = z x d / s.
-    # Every term is computed without cancellation, so R stays orthonormal to rounding even for beams just off
-    # straight down (the Rodrigues form with 1 / (1 + c) loses about 1e-6 of orthonormality at 1e-5 rad).
-    c = float(d[2])
-    s = float(np.hypot(d[0], d[1]))
-    if s == 0.0:
-        r0 = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    else:
-        a = np.array([-d[1], d[0], 0.0]) / s
-        ax = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        r0 = c * np.eye(3) + s * ax + (1.0 - c) * np.outer(a, a)
-    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
-    roll_about_z = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1.0]])
-    return r0 @ roll_about_z
+    """3x3 rotation ``tracker_from_source`` whose +z column is the unit beam ``direction``, with ``roll_rad``
+    (one pose of :func:`beam_frames`)."""
+    return beam_frames(_unit(direction)[None], float(roll_rad))[0]
 
 
 def transform_from_source_pose(pose: SourcePose) -> np.ndarray:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from carmnav.ct._io import atomic_write
+from carmnav._atomic import atomic_write
 from carmnav.errors import FormatError
 
 __all__ = ["read_json", "write_json", "to_jsonable"]

@@ -7,12 +7,17 @@ from pathlib import Path
 
 import numpy as np
 
+from carmnav._atomic import atomic_write
 from carmnav.errors import FormatError, GeometryError
 from carmnav.geometry import Projector
 from carmnav.io._json import read_json, write_json
 from carmnav.io._transform_file import parse_matrix
 
-__all__ = ["XRay", "geometry_dict", "read_xray", "write_xray", "read_image", "write_image"]
+__all__ = ["IMAGE_SUFFIXES", "PNG_WINDOW_PERCENTILES", "XRay", "geometry_dict", "png_window", "read_image",
+           "read_xray", "write_dicom", "write_image", "write_xray"]
+
+#: Image formats an X-ray file can name (read and written).
+IMAGE_SUFFIXES = (".npy", ".png", ".tif", ".tiff", ".dcm")
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,10 +76,74 @@ def read_image(path) -> np.ndarray:
     return arr.astype(np.float32)
 
 
-def write_image(path, image: np.ndarray, window: tuple[float, float] | None = None) -> Path:
-    """Write an image: .npy keeps float values; .png is scaled to 8 bits (``window`` or min..max); .tif float32."""
-    from carmnav.ct import atomic_write
+#: Percentiles of the body's pixels that PNG levels 0 and 255 stand for (:func:`png_window`): wide enough that
+#: the body's own range is kept, narrow enough that a few extreme pixels (a metal marker, a hot pixel, air at the
+#: detector edge) do not crush the contrast of the rest into a few grey levels.
+PNG_WINDOW_PERCENTILES = (0.5, 99.5)
 
+
+def png_window(image, body=None) -> tuple[float, float]:
+    """(lo, hi): the values that PNG levels 0 and 255 stand for, the :data:`PNG_WINDOW_PERCENTILES` of the pixels
+    inside ``body`` (a boolean (rows, cols) mask, e.g. the rays that cross the patient; None: every pixel).
+
+    Falls back to the body's min..max when the percentiles coincide, and to the whole image when the body is
+    empty."""
+    img = np.asarray(image, dtype=np.float64)
+    vals = img[np.asarray(body, dtype=bool)] if body is not None else img.ravel()
+    vals = vals[np.isfinite(vals)]
+    if vals.size == 0:
+        vals = img[np.isfinite(img)]
+    if vals.size == 0:
+        return 0.0, 1.0
+    lo, hi = (float(v) for v in np.percentile(vals, PNG_WINDOW_PERCENTILES))
+    if hi <= lo:
+        lo, hi = float(vals.min()), float(vals.max())
+    return lo, hi
+
+
+def write_dicom(path, image: np.ndarray, projector: Projector | None = None, description: str = "carmnav DRR") -> Path:
+    """A secondary-capture style DX file: 16-bit pixels with RescaleSlope/Intercept back to the float values;
+    with a ``projector``, its pixel spacing and source-to-detector distance too."""
+    import pydicom
+    from pydicom.dataset import FileDataset, FileMetaDataset
+    from pydicom.uid import ExplicitVRLittleEndian, SecondaryCaptureImageStorage, generate_uid
+
+    img = np.asarray(image, dtype=np.float64)
+    lo, hi = float(img.min()), float(img.max())
+    slope = (hi - lo) / 65535.0 if hi > lo else 1.0
+    pixels = np.round((img - lo) / slope).clip(0, 65535).astype(np.uint16)
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = SecondaryCaptureImageStorage
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = FileDataset(str(path), {}, file_meta=meta, preamble=b"\0" * 128)
+    ds.SOPClassUID = meta.MediaStorageSOPClassUID
+    ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+    ds.StudyInstanceUID = generate_uid()
+    ds.SeriesInstanceUID = generate_uid()
+    ds.Modality = "DX"
+    ds.SeriesDescription = description
+    ds.Rows, ds.Columns = pixels.shape
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated = 16
+    ds.BitsStored = 16
+    ds.HighBit = 15
+    ds.PixelRepresentation = 0
+    ds.RescaleIntercept = f"{lo:.10g}"
+    ds.RescaleSlope = f"{slope:.10g}"
+    if projector is not None:
+        ds.ImagerPixelSpacing = [f"{s:.10g}" for s in projector.pixel_spacing_mm]  # row, column
+        ds.DistanceSourceToDetector = f"{projector.sdd_mm:.10g}"
+    ds.PixelData = pixels.tobytes()
+    return atomic_write(Path(path), lambda p: pydicom.dcmwrite(p, ds, enforce_file_format=True), suffix=".dcm")
+
+
+def write_image(path, image: np.ndarray, window: tuple[float, float] | None = None,
+                projector: Projector | None = None) -> Path:
+    """Write an image: .npy keeps float values; .png is scaled to 8 bits (``window`` = the values of levels 0 and
+    255, default min..max; see :func:`png_window`); .tif float32; .dcm 16 bits with the rescale back to the values
+    (:func:`write_dicom`, ``projector`` for its geometry tags)."""
     path = Path(path)
     sfx = path.suffix.lower()
     img = np.asarray(image, dtype=np.float32)
@@ -91,7 +160,9 @@ def write_image(path, image: np.ndarray, window: tuple[float, float] | None = No
         import tifffile
 
         return atomic_write(path, lambda p: tifffile.imwrite(p, img), suffix=sfx)
-    raise FormatError(f"{path}: cannot write image format {sfx!r}; use .npy, .png or .tif")
+    if sfx == ".dcm":
+        return write_dicom(path, img, projector)
+    raise FormatError(f"{path}: cannot write image format {sfx!r}; use {', '.join(IMAGE_SUFFIXES)}")
 
 
 def read_xray(path) -> XRay:
@@ -126,11 +197,22 @@ def read_xray(path) -> XRay:
 
 
 def write_xray(json_path, image: np.ndarray, projector: Projector, values: str = "line_integral",
-               image_name: str | None = None, **extra) -> Path:
-    """Write the image (default: ``<stem>.npy`` beside the JSON) and its geometry sidecar."""
+               image_name: str | None = None, body=None, **extra) -> Path:
+    """Write the image (default: ``<stem>.npy`` beside the JSON; format by the suffix of ``image_name``) and its
+    geometry sidecar, the X-ray file of docs/conventions.md; returns the sidecar's path.
+
+    A PNG is windowed on ``body`` (a boolean (rows, cols) mask of the pixels inside the patient; None: every
+    pixel) by :func:`png_window`, and the sidecar records ``png_window`` = [lo, hi] (the values of levels 0 and
+    255) and ``png_window_percentiles``. ``extra`` keys are added to the sidecar."""
     json_path = Path(json_path)
     image_name = image_name or (json_path.stem + ".npy")
-    write_image(json_path.parent / image_name, image)
+    img = np.asarray(image, dtype=np.float32)
+    window = None
+    if Path(image_name).suffix.lower() == ".png":
+        window = png_window(img, body)
+        extra = {**extra, "png_window": list(window), "png_window_percentiles": list(PNG_WINDOW_PERCENTILES),
+                 "png_window_pixels": "all" if body is None else "body"}
+    write_image(json_path.parent / image_name, img, window=window, projector=projector)
     return write_json(json_path, {"image": image_name, "values": values, **geometry_dict(projector), **extra})
 
 

@@ -6,15 +6,6 @@ buffers live in ``device.workspace()``. Lengths in mm, angles in rad; transforms
 The chain, its frames and the IK derivations: docs/kinematics.md.
 """
 
-from carmnav.io._joints import (
-    IKTarget,
-    ik_result_to_dict,
-    joints_from_dict,
-    joints_to_dict,
-    read_ik_target,
-    read_joints,
-    write_joints,
-)
 from carmnav.kinematics._calibration import (
     DEFAULT_PARAMETERS,
     PARAMETER_INDEX,
@@ -28,27 +19,43 @@ from carmnav.kinematics._calibration import (
     identify_parameters,
 )
 from carmnav.kinematics._chain import FRAME_NAMES, ets, ets_frames, fk_numpy, jacobian_numpy
-from carmnav.kinematics._ik import REACH_TOL_MM, REACH_TOL_RAD, IKResult, Move, Solution, ik_beam, ik_pose
+from carmnav.kinematics._ik import IKResult, Move, Solution, ik_beam, ik_pose
+from carmnav.kinematics._joint_files import (
+    IKTarget,
+    ik_result_to_dict,
+    joints_from_dict,
+    joints_to_dict,
+    read_ik_target,
+    read_joints,
+    write_joints,
+)
 from carmnav.kinematics._profile import (
     IS_ANGLE,
     JOINT_KEYS,
     JOINT_NAMES,
+    JOINT_UNITS,
     Device,
     DeviceError,
     Workspace,
     device_from_dict,
+    joints_from_user,
+    joints_to_user,
     list_devices,
     load_device,
     random_configuration,
 )
+from carmnav.kinematics._tolerances import CURRENT_TOL, LIMIT_TOL, REACH_TOL_MM, REACH_TOL_RAD
 from carmnav.kinematics._workspace import WorkspaceReport, home_isocentre, sample_beam_targets, workspace_ratio
 
 __all__ = [
+    "CURRENT_TOL",
     "DEFAULT_PARAMETERS",
     "FRAME_NAMES",
     "IS_ANGLE",
     "JOINT_KEYS",
     "JOINT_NAMES",
+    "JOINT_UNITS",
+    "LIMIT_TOL",
     "PARAMETER_INDEX",
     "REACH_TOL_MM",
     "REACH_TOL_RAD",
@@ -78,7 +85,9 @@ __all__ = [
     "ik_result_to_dict",
     "jacobian_numpy",
     "joints_from_dict",
+    "joints_from_user",
     "joints_to_dict",
+    "joints_to_user",
     "list_devices",
     "load_device",
     "random_configuration",

@@ -3,6 +3,10 @@
 joint limits; when the target cannot be reached there, ``q`` is the closest in-limit configuration and the
 residuals say how far it is.
 
+Every flag and residual of a result (``reachable``, ``within_limits``, ``residual_mm``, ``residual_rad``) is
+computed from the ``q`` returned, after its last change, with the tolerances of
+:mod:`carmnav.kinematics._tolerances` (REACH_TOL_MM, REACH_TOL_RAD, LIMIT_TOL, CURRENT_TOL).
+
 Targets are in the base frame (frame 0). A 5-DoF beam target is the source position (mm) and the central-beam
 direction (normalised here; zero or non-finite directions are refused). A 6-DoF pose target is
 ``base_from_source`` (4x4), i.e. the beam plus the image roll.
@@ -18,17 +22,19 @@ from scipy.optimize import least_squares
 from carmnav.errors import GeometryError, InputError
 from carmnav.kinematics import _kernels as K
 from carmnav.kinematics._profile import JOINT_NAMES, Device, _check_q, load_device
+from carmnav.kinematics._tolerances import CURRENT_TOL, LIMIT_TOL, REACH_TOL_MM, REACH_TOL_RAD
 
-__all__ = ["IKResult", "Solution", "Move", "ik_beam", "ik_pose", "REACH_TOL_MM", "REACH_TOL_RAD"]
+__all__ = ["IKResult", "Solution", "Move", "ik_beam", "ik_pose", "REACH_TOL_MM", "REACH_TOL_RAD", "LIMIT_TOL",
+           "CURRENT_TOL"]
 
-REACH_TOL_MM = 1e-6
-REACH_TOL_RAD = 1e-8
 _ORIENT_LENGTH_MM = 1000.0  # weight of orientation residuals (rad -> mm) in least squares and CLIK
+_MOVE_EPS = 1e-9  # a joint whose value changes by less than this (mm or rad) is not listed as a move
 
 
 @dataclass(slots=True)
 class Solution:
-    """One IK branch: joint readings q (8,), whether inside limits, and its target residuals (mm, rad)."""
+    """One IK branch: joint readings q (8,), whether inside the limits (slack LIMIT_TOL), and the target
+    residuals of this q (mm, rad)."""
 
     q: np.ndarray
     within_limits: bool
@@ -50,9 +56,11 @@ class Move:
 class IKResult:
     """Result of an IK call.
 
-    q : (8,) joint readings (mm, rad), always inside the limits.
-    reachable : the target is met (within REACH_TOL_MM / REACH_TOL_RAD) by q.
-    residual_mm, residual_rad : position and direction (5-DoF) or orientation (6-DoF) error of q.
+    q : (8,) joint readings (mm, rad), clipped into the limits.
+    within_limits : q is inside the limits (slack LIMIT_TOL), judged on the q returned.
+    reachable : q is within the limits and meets the target: residual_mm <= REACH_TOL_MM and
+        residual_rad <= REACH_TOL_RAD.
+    residual_mm, residual_rad : position and direction (5-DoF) or orientation (6-DoF) error of q, from FK of q.
     solutions : every branch found (closed form: all of them), with ``within_limits`` flags, best first.
     moves : joints that change from ``current`` to q, base joints first (the paper's order).
     """
@@ -95,25 +103,35 @@ def _current(device: Device, current) -> np.ndarray:
     if current is None:
         return device.home.copy()
     q = _check_q(current)
-    if np.any(q < device.lower - 1e-6) or np.any(q > device.upper + 1e-6):
-        bad = [JOINT_NAMES[i] for i in np.flatnonzero((q < device.lower - 1e-6) | (q > device.upper + 1e-6))]
+    out = (q < device.lower - CURRENT_TOL) | (q > device.upper + CURRENT_TOL)
+    if np.any(out):
+        bad = [JOINT_NAMES[i] for i in np.flatnonzero(out)]
         raise InputError(f"current configuration is outside the joint limits of {device.name} ({', '.join(bad)})")
     return np.clip(q, device.lower, device.upper)
 
 
 def _moves(q, cur) -> list[Move]:
     ql, cl = q.tolist(), cur.tolist()
-    return [Move(JOINT_NAMES[i], cl[i], ql[i], ql[i] - cl[i]) for i in range(8) if abs(ql[i] - cl[i]) > 1e-9]
+    return [Move(JOINT_NAMES[i], cl[i], ql[i], ql[i] - cl[i]) for i in range(8) if abs(ql[i] - cl[i]) > _MOVE_EPS]
+
+
+_NO_ROTATION = np.eye(3)
 
 
 def _errors(device, q, p, b, r_des):
-    t = device.fk(q)
-    ep = float(np.linalg.norm(t[:3, 3] - p))
+    """(position error mm, angle error rad) of q: the beam angle (5-DoF) or the rotation angle (6-DoF)."""
     if r_des is None:
-        ea = float(np.arctan2(np.linalg.norm(np.cross(t[:3, 2], b)), t[:3, 2] @ b))
-    else:
-        ea = float(np.arccos(np.clip(0.5 * (np.trace(t[:3, :3].T @ r_des) - 1.0), -1.0, 1.0)))
-    return ep, ea
+        return K.target_errors(q, device.params, p, b, _NO_ROTATION, False)
+    return K.target_errors(q, device.params, p, b, r_des, True)
+
+
+def _final(device, q, p, b, r_des):
+    """The configuration to return and what is true of it: (q clipped into the limits, within_limits, residual_mm,
+    residual_rad, reachable), every value computed from that clipped q."""
+    full = r_des is not None
+    q, within, ep, ea = K.finish(np.asarray(q, dtype=float), device.params, device.lower, device.upper, LIMIT_TOL, p,
+                                 b, r_des if full else _NO_ROTATION, full)
+    return q, within, ep, ea, bool(within and ep <= REACH_TOL_MM and ea <= REACH_TOL_RAD)
 
 
 def _closest(device, p, b, r_des, seeds, free) -> np.ndarray:
@@ -147,30 +165,30 @@ def _closest(device, p, b, r_des, seeds, free) -> np.ndarray:
 
 
 def _roll_error(device, qs, r_des) -> np.ndarray:
-    t = device.fk(np.atleast_2d(qs))
-    tr = np.einsum("nij,ij->n", t[:, :3, :3], r_des)
-    return np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0))
+    """Rotation error (rad) of each branch qs (M, 8) against r_des (the roll a fixed base cannot always meet)."""
+    zero = np.zeros(3)
+    return np.array([_errors(device, q, zero, zero, r_des)[1] for q in qs])
 
 
 def _fixed(device, p, b, r_des, cur) -> IKResult:
-    qs, pe, ae = K.beam_ik_fixed(p, b, cur[:3].copy(), device.params, device.lower, device.upper, float(cur[6]))
+    qs, pe, ae = K.beam_ik_fixed(p, b, cur[:3].copy(), device.params, device.lower, device.upper, float(cur[6]),
+                                 REACH_TOL_MM, REACH_TOL_RAD)
     if r_des is not None and len(qs):
         ae = _roll_error(device, qs, r_des)
-    within, order = K.rank_solutions(qs, ae, cur, device.lower, device.upper, 1e-6)
+    within, order = K.rank_solutions(qs, ae, cur, device.lower, device.upper, REACH_TOL_RAD, LIMIT_TOL)
     sols = [Solution(qs[i], bool(within[i]), float(pe[i]), float(ae[i])) for i in order]
     good = [s for s in sols if s.within_limits]
     if good:
-        best = good[0] if r_des is None else min(good, key=lambda s: (s.residual_rad > 1e-6, s.residual_rad))
+        best = good[0] if r_des is None else min(good, key=lambda s: (s.residual_rad > REACH_TOL_RAD,
+                                                                       s.residual_rad))
         q = best.q
-        ep, ea = best.residual_mm, best.residual_rad
     else:
         free = np.array([False, False, False, True, True, True, True, True])
         seeds = [s.q for s in sols] + [cur, device.home]
         seeds = [np.concatenate([cur[:3], s[3:]]) for s in seeds]
         q = _closest(device, p, b, r_des, seeds, free)
-        ep, ea = _errors(device, q, p, b, r_des)
-    reachable = ep < REACH_TOL_MM * 10 and ea < (REACH_TOL_RAD * 10 if r_des is None else 1e-6)
-    return IKResult(q=q, within_limits=True, reachable=bool(reachable), residual_mm=ep, residual_rad=ea,
+    q, within, ep, ea, reachable = _final(device, q, p, b, r_des)
+    return IKResult(q=q, within_limits=within, reachable=reachable, residual_mm=ep, residual_rad=ea,
                     solutions=sols, moves=_moves(q, cur), base="fixed", method="closed-form", current=cur)
 
 
@@ -213,26 +231,21 @@ def _mobile(device, p, b, r_des, cur, method, seed, keep_out, weights, n_phi=32,
     found = np.isfinite(cost)
     iterations = 0
     used = "search"
-    if method == "clik" or (found and r_des is not None and _errors(device, q, p, b, r_des)[1] > 1e-9):
+    if method == "clik" or (found and r_des is not None and _errors(device, q, p, b, r_des)[1] > REACH_TOL_RAD):
         q0 = q if (found and seed == "default") else cur
         r = np.eye(3) if r_des is None else np.ascontiguousarray(r_des)
         q, iterations, _, _ = K.clik(q0.copy(), p, b, r, r_des is not None, device.params, device.lower,
                                      device.upper, k_null, clik_iterations, 0.05, 0.02, _ORIENT_LENGTH_MM)
         used = "clik"
-    ep, ea = _errors(device, q, p, b, r_des)
-    tol_rad = REACH_TOL_RAD * 10 if r_des is None else 1e-6
-    reachable = ep < REACH_TOL_MM * 10 and ea < tol_rad
+    q, within, ep, ea, reachable = _final(device, q, p, b, r_des)
     if not reachable and (not found or used == "clik"):
         # closest in-limit configuration over all 8 joints, seeded from what we have
-        seeds = [q, cur, device.home]
-        qc = _closest(device, p, b, r_des, seeds, np.ones(8, bool))
-        epc, eac = _errors(device, qc, p, b, r_des)
+        qc, wc, epc, eac, rc = _final(device, _closest(device, p, b, r_des, [q, cur, device.home], np.ones(8, bool)),
+                                      p, b, r_des)
         if epc + _ORIENT_LENGTH_MM * eac < ep + _ORIENT_LENGTH_MM * ea:
-            q, ep, ea = qc, epc, eac
-        reachable = ep < REACH_TOL_MM * 10 and ea < tol_rad
-    q = np.clip(q, device.lower, device.upper)
-    sol = Solution(q.copy(), True, ep, ea)
-    return IKResult(q=q, within_limits=True, reachable=bool(reachable), residual_mm=ep, residual_rad=ea,
+            q, within, ep, ea, reachable = qc, wc, epc, eac, rc
+    sol = Solution(q.copy(), within, ep, ea)
+    return IKResult(q=q, within_limits=within, reachable=reachable, residual_mm=ep, residual_rad=ea,
                     solutions=[sol], moves=_moves(q, cur), base="mobile", method=used, current=cur,
                     iterations=int(iterations))
 
@@ -269,10 +282,10 @@ def ik_beam(device, source_position_base, beam_direction_base, *, base: str = "f
     b = np.asarray(beam_direction_base, dtype=np.float64)
     cur = device.home if current is None else np.asarray(current, dtype=np.float64)
     if p.shape == (3,) and b.shape == (3,) and cur.shape == (8,):
-        code, bn = K.check_inputs(p, b, cur, device.lower, device.upper)
-        if code == 0:  # fast path: all inputs valid
+        code, bn, cur_in = K.check_inputs(p, b, cur, device.lower, device.upper, CURRENT_TOL)
+        if code == 0:  # fast path: all inputs valid (current clipped onto the limits, as _current does)
             if base == "fixed" and method in ("default", "clik") and seed in ("default", "current"):
-                return _fixed(device, p, bn, None, cur.copy())
+                return _fixed(device, p, bn, None, cur_in)
             return _dispatch(device, p, bn, None, base, cur, method, seed, keep_out, weights)
     p = _check_point(source_position_base)
     b = _check_direction(beam_direction_base)

@@ -62,17 +62,38 @@ def fk_into(q, prm, out):
 
 
 @njit(cache=True)
+def check_q(q):
+    """Raise ValueError unless q is 8 finite numbers (the public entry points call this before reading q: a
+    compiled kernel does not check bounds, so a 7-vector would be read past its end)."""
+    if len(q) != 8:
+        raise ValueError("a joint configuration must have 8 values")
+    for i in range(8):
+        if not math.isfinite(q[i]):
+            raise ValueError("joint configuration contains NaN or infinite values")
+
+
+@njit(cache=True)
 def fk_single(q, prm):
-    """base_from_source (4x4) of one configuration q (8,)."""
+    """base_from_source (4x4) of one configuration q (8,), checked (:func:`check_q`)."""
+    check_q(q)
     out = np.empty((4, 4))
     fk_into(q, prm, out)
     return out
 
 
 @njit(cache=True)
+def fk_into_checked(q, prm, out):
+    """:func:`fk_into` after :func:`check_q` (the ``Workspace`` entry point)."""
+    check_q(q)
+    fk_into(q, prm, out)
+
+
+@njit(cache=True)
 def fk_batch(qs, prm):
-    """base_from_source (N, 4, 4) of configurations qs (N, 8)."""
+    """base_from_source (N, 4, 4) of configurations qs (N, 8), each row checked (:func:`check_q`)."""
     n = qs.shape[0]
+    for i in range(n):
+        check_q(qs[i])
     out = np.empty((n, 4, 4))
     for i in range(n):
         fk_into(qs[i], prm, out[i])
@@ -149,14 +170,26 @@ def jac_into(q, prm, out):
 
 @njit(cache=True)
 def jac_single(q, prm):
+    """Geometric Jacobian (6, 8) of one configuration, checked (:func:`check_q`)."""
+    check_q(q)
     out = np.empty((6, 8))
     jac_into(q, prm, out)
     return out
 
 
 @njit(cache=True)
+def jac_into_checked(q, prm, out):
+    """:func:`jac_into` after :func:`check_q` (the ``Workspace`` entry point)."""
+    check_q(q)
+    jac_into(q, prm, out)
+
+
+@njit(cache=True)
 def jac_batch(qs, prm):
+    """Geometric Jacobians (N, 6, 8) of qs (N, 8), each row checked (:func:`check_q`)."""
     n = qs.shape[0]
+    for i in range(n):
+        check_q(qs[i])
     out = np.empty((n, 6, 8))
     for i in range(n):
         jac_into(qs[i], prm, out[i])
@@ -394,11 +427,12 @@ def _polish(t, sigma, pc, bc, a2, a3, a4):
 
 
 @njit(cache=True)
-def beam_ik_fixed(p_base, b_base, q_base, prm, lower, upper, th7_free):
+def beam_ik_fixed(p_base, b_base, q_base, prm, lower, upper, th7_free, tol_mm, tol_rad):
     """Every base-fixed solution of the beam target (source position p_base (3,) mm, unit beam b_base (3,)) with
     the base joints q_base (3,). Returns (qs (M, 8), pos_err (M,) mm, ang_err (M,) rad): candidates checked by FK
-    (only those within 1e-6 mm / 1e-8 rad are kept; joint limits are not applied, angles wrapped into them when
-    possible). ``th7_free`` is the angular value used when it is undetermined (isocentric, orbital +-90 deg)."""
+    (only those within tol_mm / tol_rad, the reach tolerances, are kept; joint limits are not applied, angles
+    wrapped into them when possible). ``th7_free`` is the angular value used when it is undetermined (isocentric,
+    orbital +-90 deg)."""
     a2, a3, a4, cx, cy, cz = prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
     d1 = q_base[0] + prm[8]
     d2 = q_base[1] + prm[9]
@@ -505,7 +539,7 @@ def beam_ik_fixed(p_base, b_base, q_base, prm, lower, upper, th7_free):
                        + (tf[2, 2] * b_base[0] - tf[0, 2] * b_base[2]) ** 2
                        + (tf[0, 2] * b_base[1] - tf[1, 2] * b_base[0]) ** 2)
         ea = math.atan2(cr, dot)
-        if not (ep < 1e-6 and ea < 1e-8):
+        if not (ep <= tol_mm and ea <= tol_rad):
             continue
         dup = False
         for j in range(keep):
@@ -786,9 +820,9 @@ def clik(q0, p, b, r_des, full_pose, prm, lower, upper, k_null, max_iter, lam_ma
 
 
 @njit(cache=True)
-def rank_solutions(qs, ae, cur, lower, upper, roll_tol):
-    """(within (M,) bool, order (M,)): solutions inside the limits first, then those meeting the orientation
-    (ae <= roll_tol), then by range-scaled distance to ``cur`` (angle differences wrapped)."""
+def rank_solutions(qs, ae, cur, lower, upper, roll_tol, limit_tol):
+    """(within (M,) bool, order (M,)): solutions inside the limits (slack ``limit_tol``) first, then those
+    meeting the orientation (ae <= roll_tol), then by range-scaled distance to ``cur`` (angle differences wrapped)."""
     m = qs.shape[0]
     within = np.empty(m, dtype=np.bool_)
     key = np.empty(m)
@@ -796,7 +830,7 @@ def rank_solutions(qs, ae, cur, lower, upper, roll_tol):
         ok = True
         dist = 0.0
         for j in range(8):
-            if qs[i, j] < lower[j] - 1e-9 or qs[i, j] > upper[j] + 1e-9:
+            if qs[i, j] < lower[j] - limit_tol or qs[i, j] > upper[j] + limit_tol:
                 ok = False
             d = qs[i, j] - cur[j]
             if j == 2 or j == 4 or j == 6 or j == 7:
@@ -809,36 +843,85 @@ def rank_solutions(qs, ae, cur, lower, upper, roll_tol):
 
 
 @njit(cache=True)
-def beam_ik_fixed_best(p_base, b_base, cur, prm, lower, upper, out):
-    """The best base-fixed branch inside the limits (the first of :func:`rank_solutions`) written into ``out``
-    (8,); returns False (``out`` untouched) when no branch is inside the limits. One compiled call."""
-    qs, _, ae = beam_ik_fixed(p_base, b_base, cur[:3].copy(), prm, lower, upper, cur[6])
+def beam_ik_fixed_best(p_base, b_base, cur, prm, lower, upper, out, tol_mm, tol_rad, limit_tol):
+    """The best base-fixed branch inside the limits (the first of :func:`rank_solutions`), clipped onto the limits,
+    written into ``out`` (8,); returns False (``out`` untouched) when no branch is inside the limits. One compiled
+    call; the tolerances are those of :mod:`carmnav.kinematics._tolerances`."""
+    qs, _, ae = beam_ik_fixed(p_base, b_base, cur[:3].copy(), prm, lower, upper, cur[6], tol_mm, tol_rad)
     if qs.shape[0] == 0:
         return False
-    within, order = rank_solutions(qs, ae, cur, lower, upper, 1e-6)
+    within, order = rank_solutions(qs, ae, cur, lower, upper, tol_rad, limit_tol)
     i = order[0]
     if not within[i]:
         return False
-    out[:] = qs[i]
+    for j in range(8):
+        out[j] = min(upper[j], max(lower[j], qs[i, j]))
     return True
 
 
 @njit(cache=True)
-def check_inputs(p, b, cur, lower, upper):
-    """Validation of an IK call in one pass: returns (code, unit beam). code 0 ok, 1 position not finite,
-    2 beam zero or not finite, 3 current not finite, 4 current outside the limits (tolerance 1e-6)."""
+def check_inputs(p, b, cur, lower, upper, current_tol):
+    """Validation of an IK call in one pass: returns (code, unit beam, current clipped onto the limits). code 0
+    ok, 1 position not finite, 2 beam zero or not finite, 3 current not finite, 4 current outside the limits by
+    more than ``current_tol``."""
     bn = np.empty(3)
+    cc = np.empty(8)
     for i in range(3):
         if not math.isfinite(p[i]):
-            return 1, bn
+            return 1, bn, cc
     nb = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2])
     if not math.isfinite(nb) or nb < 1e-9:
-        return 2, bn
+        return 2, bn, cc
     for i in range(3):
         bn[i] = b[i] / nb
     for i in range(8):
         if not math.isfinite(cur[i]):
-            return 3, bn
-        if cur[i] < lower[i] - 1e-6 or cur[i] > upper[i] + 1e-6:
-            return 4, bn
-    return 0, bn
+            return 3, bn, cc
+        if cur[i] < lower[i] - current_tol or cur[i] > upper[i] + current_tol:
+            return 4, bn, cc
+        cc[i] = min(upper[i], max(lower[i], cur[i]))
+    return 0, bn, cc
+
+
+@njit(cache=True)
+def target_errors(q, prm, p, b, r_des, full_pose):
+    """(position error mm, angle error rad) of configuration q against the target: the source p (3,), and the
+    beam b (3, unit; 5-DoF) or the rotation r_des (3x3; 6-DoF, ``full_pose``). Angles by atan2 (precise near 0):
+    between the beams, or of the rotation fk(q)^T r_des."""
+    tf = np.empty((4, 4))
+    fk_into(q, prm, tf)
+    ep = math.sqrt((tf[0, 3] - p[0]) ** 2 + (tf[1, 3] - p[1]) ** 2 + (tf[2, 3] - p[2]) ** 2)
+    if full_pose:
+        # E = R^T R_des: cos = (tr E - 1) / 2, sin = |vee(E - E^T)| / 2
+        e = np.zeros((3, 3))
+        for i in range(3):
+            for j in range(3):
+                for k in range(3):
+                    e[i, j] += tf[k, i] * r_des[k, j]
+        c = 0.5 * (e[0, 0] + e[1, 1] + e[2, 2] - 1.0)
+        wx, wy, wz = e[2, 1] - e[1, 2], e[0, 2] - e[2, 0], e[1, 0] - e[0, 1]
+        ea = math.atan2(0.5 * math.sqrt(wx * wx + wy * wy + wz * wz), c)
+    else:
+        dot = tf[0, 2] * b[0] + tf[1, 2] * b[1] + tf[2, 2] * b[2]
+        cr = math.sqrt((tf[1, 2] * b[2] - tf[2, 2] * b[1]) ** 2 + (tf[2, 2] * b[0] - tf[0, 2] * b[2]) ** 2
+                       + (tf[0, 2] * b[1] - tf[1, 2] * b[0]) ** 2)
+        ea = math.atan2(cr, dot)
+    return ep, ea
+
+
+@njit(cache=True)
+def finish(q, prm, lower, upper, limit_tol, p, b, r_des, full_pose):
+    """The last step of every IK call, in one pass: (q clipped into the limits, whether that q is inside them
+    (slack ``limit_tol``; False when not finite), and its :func:`target_errors`); inf errors for a non-finite q."""
+    qc = np.empty(8)
+    ok = True
+    for i in range(8):
+        qc[i] = min(upper[i], max(lower[i], q[i]))
+        if not (math.isfinite(qc[i]) and lower[i] - limit_tol <= qc[i] <= upper[i] + limit_tol):
+            ok = False
+    if not ok:
+        for i in range(8):
+            if not math.isfinite(qc[i]):
+                return qc, False, math.inf, math.inf
+    ep, ea = target_errors(qc, prm, p, b, r_des, full_pose)
+    return qc, ok, ep, ea

@@ -18,13 +18,21 @@ import numpy as np
 from carmnav.errors import InputError
 from carmnav.kinematics import _kernels as K
 from carmnav.kinematics._chain import ets_frames
+from carmnav.kinematics._tolerances import LIMIT_TOL, REACH_TOL_MM, REACH_TOL_RAD
 
 __all__ = ["Device", "DeviceError", "load_device", "list_devices", "random_configuration", "JOINT_NAMES",
-           "JOINT_KEYS", "IS_ANGLE"]
+           "JOINT_KEYS", "JOINT_UNITS", "IS_ANGLE", "joints_from_user", "joints_to_user"]
 
+# The one representation of the joint vector (every other module imports these):
 JOINT_NAMES = ("base_x", "base_y", "base_yaw", "lift", "swivel", "horizontal", "angular", "orbital")
+"""Joint names in the order of q."""
 IS_ANGLE = np.array([False, False, True, False, True, False, True, True])
-JOINT_KEYS = tuple(f"{n}_deg" if a else f"{n}_mm" for n, a in zip(JOINT_NAMES, IS_ANGLE, strict=True))
+"""True for the revolute joints (rad in code, deg at the user's edge), False for the prismatic ones (mm)."""
+IS_ANGLE.setflags(write=False)
+JOINT_UNITS = tuple("deg" if a else "mm" for a in IS_ANGLE)
+"""The user-edge unit of each joint: "mm" or "deg"."""
+JOINT_KEYS = tuple(f"{n}_{u}" for n, u in zip(JOINT_NAMES, JOINT_UNITS, strict=True))
+"""The user-edge key of each joint (files, CLI): base_x_mm, ..., orbital_deg."""
 _LINKS = ("a1_mm", "a2_mm", "a3_mm", "a4_mm")
 
 
@@ -32,10 +40,21 @@ class DeviceError(InputError):
     """A device profile is missing, malformed or physically impossible."""
 
 
-def _to_internal(values_user) -> np.ndarray:
-    v = np.asarray(values_user, dtype=float).copy()
+def joints_from_user(values_user) -> np.ndarray:
+    """Joint values (..., 8) in user units (mm, deg; JOINT_KEYS) to code units (mm, rad); a new array."""
+    v = np.array(values_user, dtype=float)
     v[..., IS_ANGLE] = np.radians(v[..., IS_ANGLE])
     return v
+
+
+def joints_to_user(q) -> np.ndarray:
+    """Joint values (..., 8) in code units (mm, rad) to user units (mm, deg; JOINT_KEYS); a new array."""
+    v = np.array(q, dtype=float)
+    v[..., IS_ANGLE] = np.degrees(v[..., IS_ANGLE])
+    return v
+
+
+_to_internal = joints_from_user
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,26 +108,37 @@ class Device:
         kw.update(changes)
         return Device(**kw)
 
-    def within_limits(self, q, tol: float = 1e-9) -> np.ndarray:
-        """True where q (..., 8) lies inside [lower - tol, upper + tol]."""
+    def within_limits(self, q, tol: float = LIMIT_TOL) -> np.ndarray:
+        """True where q (..., 8) lies inside [lower - tol, upper + tol] (default slack LIMIT_TOL)."""
         q = np.asarray(q, dtype=float)
         return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
 
     # --- kinematics ------------------------------------------------------------------------------------------
     def fk(self, q) -> np.ndarray:
-        """base_from_source: (4, 4) for q (8,), (N, 4, 4) for q (N, 8). Joint readings in mm / rad."""
-        q = np.asarray(q, dtype=np.float64)
-        if q.ndim == 1:
-            return K.fk_single(q, self.params)
-        return K.fk_batch(np.ascontiguousarray(q), self.params)
+        """base_from_source: (4, 4) for q (8,), (N, 4, 4) for q (N, 8). Joint readings in mm / rad.
+        Raises InputError unless every row is 8 finite numbers (checked inside the compiled call)."""
+        try:
+            q = np.asarray(q, dtype=np.float64)
+            if q.ndim == 1:
+                return K.fk_single(q, self.params)
+            if q.ndim == 2:
+                return K.fk_batch(np.ascontiguousarray(q), self.params)
+        except (TypeError, ValueError):
+            pass
+        raise _q_error(q)
 
     def jacobian(self, q) -> np.ndarray:
         """Geometric Jacobian at the source, base frame: (6, 8) or (N, 6, 8); rows (v [mm], omega [rad]) per
-        unit joint motion (mm or rad)."""
-        q = np.asarray(q, dtype=np.float64)
-        if q.ndim == 1:
-            return K.jac_single(q, self.params)
-        return K.jac_batch(np.ascontiguousarray(q), self.params)
+        unit joint motion (mm or rad). Raises InputError unless every row is 8 finite numbers."""
+        try:
+            q = np.asarray(q, dtype=np.float64)
+            if q.ndim == 1:
+                return K.jac_single(q, self.params)
+            if q.ndim == 2:
+                return K.jac_batch(np.ascontiguousarray(q), self.params)
+        except (TypeError, ValueError):
+            pass
+        raise _q_error(q)
 
     def frames(self, q) -> dict[str, np.ndarray]:
         """base_from_<frame> (4, 4) for every link frame of one configuration: base, cart, column, lift, swivel,
@@ -134,7 +164,8 @@ class Device:
 
 
 class Workspace:
-    """Per-thread buffers: ``fk_into(q)`` writes into one reused 4x4 (valid until the next call)."""
+    """Per-thread buffers: ``fk(q)`` / ``jacobian(q)`` write into one reused array each (valid until the next
+    call). q : (8,) float64 array (mm, rad); its length and finiteness are checked inside the compiled call."""
 
     def __init__(self, device: Device):
         self.device = device
@@ -143,11 +174,19 @@ class Workspace:
         self.q = np.empty(8)
 
     def fk(self, q) -> np.ndarray:
-        K.fk_into(q, self.device.params, self.pose)
+        """base_from_source (4, 4) of q (8,), into this workspace's buffer."""
+        try:
+            K.fk_into_checked(q, self.device.params, self.pose)
+        except ValueError:
+            raise _q_error(q) from None
         return self.pose
 
     def jacobian(self, q) -> np.ndarray:
-        K.jac_into(q, self.device.params, self.jac)
+        """Geometric Jacobian (6, 8) of q (8,), into this workspace's buffer."""
+        try:
+            K.jac_into_checked(q, self.device.params, self.jac)
+        except ValueError:
+            raise _q_error(q) from None
         return self.jac
 
     def ik_beam_fixed(self, p_base, b_base, current) -> np.ndarray | None:
@@ -157,10 +196,13 @@ class Workspace:
         next call). No input checks and no result object: float64 arrays in, as the kernels take them (use
         :func:`ik_beam` for checked input, residuals and moves)."""
         d = self.device
-        return self.q if K.beam_ik_fixed_best(p_base, b_base, current, d.params, d.lower, d.upper, self.q) else None
+        ok = K.beam_ik_fixed_best(p_base, b_base, current, d.params, d.lower, d.upper, self.q, REACH_TOL_MM,
+                                  REACH_TOL_RAD, LIMIT_TOL)
+        return self.q if ok else None
 
 
 def _check_q(q) -> np.ndarray:
+    """q as an (8,) float array, or InputError (not 8 numbers, or NaN / infinite)."""
     try:
         q = np.asarray(q, dtype=float)
     except (TypeError, ValueError):
@@ -170,6 +212,22 @@ def _check_q(q) -> np.ndarray:
     if not np.all(np.isfinite(q)):
         raise InputError(f"joint configuration contains NaN or infinite values: {q.tolist()}")
     return q
+
+
+def _q_error(q) -> InputError:
+    """The InputError for q that is neither (8,) nor (N, 8) finite numbers (the slow path of the checks)."""
+    try:
+        a = np.asarray(q, dtype=float)
+    except (TypeError, ValueError):
+        return InputError(f"a joint configuration must be 8 numbers ({', '.join(JOINT_NAMES)})")
+    if a.ndim not in (1, 2) or a.shape[-1] != 8:
+        return InputError(f"a joint configuration must have 8 values ({', '.join(JOINT_NAMES)}) per row, got shape "
+                          f"{a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.flatnonzero(~np.all(np.isfinite(a.reshape(-1, 8)), axis=1))
+        where = "" if a.ndim == 1 else f" (rows {bad[:5].tolist()})"
+        return InputError(f"joint configuration contains NaN or infinite values{where}")
+    return InputError(f"a joint configuration must be 8 finite numbers, got {a.dtype} array of shape {a.shape}")
 
 
 def random_configuration(device: Device, rng=None, n: int | None = None) -> np.ndarray:

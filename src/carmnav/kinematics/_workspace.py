@@ -7,8 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from carmnav.geometry import apply
 from carmnav.kinematics import _kernels as K
 from carmnav.kinematics._profile import Device, load_device
+from carmnav.kinematics._tolerances import LIMIT_TOL, REACH_TOL_MM, REACH_TOL_RAD
 
 __all__ = ["WorkspaceReport", "home_isocentre", "reachable_fixed", "reachable_mobile", "sample_beam_targets",
            "workspace_ratio"]
@@ -29,8 +31,7 @@ class WorkspaceReport:
 
 def home_isocentre(device: Device) -> np.ndarray:
     """The beam point at a4 from the source in the home pose (base frame, mm): the table centre by default."""
-    t = device.fk(device.home)
-    return t[:3, 3] + device.a4_mm * t[:3, 2]
+    return apply(device.fk(device.home), [0.0, 0.0, device.a4_mm])
 
 
 def sample_beam_targets(device, n, rng=None, table_centre_mm=None, table_half_size_mm=(250.0, 800.0, 100.0),
@@ -69,8 +70,8 @@ def reachable_fixed(device: Device, p, b, current=None) -> bool:
     ``current`` (default home)."""
     cur = device.home if current is None else np.asarray(current, dtype=float)
     qs, _, _ = K.beam_ik_fixed(np.asarray(p, float), np.asarray(b, float), cur[:3].copy(), device.params,
-                               device.lower, device.upper, float(cur[6]))
-    return bool(len(qs) and np.any(device.within_limits(qs)))
+                               device.lower, device.upper, float(cur[6]), REACH_TOL_MM, REACH_TOL_RAD)
+    return bool(len(qs) and np.any(device.within_limits(qs, LIMIT_TOL)))
 
 
 def reachable_mobile(device: Device, p, b, current=None) -> bool:

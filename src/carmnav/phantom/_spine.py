@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from carmnav._atomic import ensure_folder
 from carmnav.ct import LabelMap, Mesh, Volume, mask_surface, save_labels, save_volume, write_label_table, write_ply
 from carmnav.errors import InputError
 from carmnav.io import write_json
@@ -92,8 +93,7 @@ class Phantom:
 
     def save(self, out_dir) -> dict[str, Path]:
         """Write ct.nii.gz, labels.nii.gz, labels.csv, markers.json and skin.ply into ``out_dir``."""
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        out = ensure_folder(out_dir, "phantom folder")
         paths = {
             "ct": save_volume(self.volume, out / "ct.nii.gz"),
             "labels": save_labels(self.labels, out / "labels.nii.gz"),
@@ -174,6 +174,8 @@ def make_phantom(seed: int = 0, config: PhantomConfig | None = None) -> Phantom:
 
     The seed varies vertebra sizes (+-5 %), the lordosis, the tissue texture and the marker layout.
     """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InputError(f"phantom seed must be a non-negative integer, got {seed!r}")
     cfg = config or PhantomConfig()
     cfg.validate()
     rng = np.random.default_rng(int(seed))

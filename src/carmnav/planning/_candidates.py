@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from carmnav.geometry import beam_frames
 from carmnav.planning._clearance import collision_clearances, cone_shape, hand_clearance
 
 __all__ = ["Candidates", "make_candidates", "tilted_directions", "evaluate_hands", "evaluate_collisions", "costs"]
@@ -55,39 +56,23 @@ def make_candidates(request, distance, tilt, azimuth, roll, beam=None) -> Candid
         beam = tilted_directions(request.beam_direction, tilt, azimuth)
     beam = np.broadcast_to(beam, (len(distance), 3))
     source = request.roi_centre_mm - distance[:, None] * beam
-    rot = _beam_frames(beam, roll)
+    rot = beam_frames(beam, roll)
     return Candidates(distance.copy(), tilt.copy(), azimuth.copy(), roll.copy(), beam.copy(), source, rot)
 
 
-def _beam_frames(beam, roll):
-    """Vectorised :func:`carmnav.geometry.beam_frame`."""
-    m = len(beam)
-    out = np.empty((m, 3, 3))
-    z = np.array([0.0, 0, 1])
-    c = beam @ z
-    v = np.cross(np.broadcast_to(z, beam.shape), beam)
-    vx = np.zeros((m, 3, 3))
-    vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 0] = -v[:, 2], v[:, 1], v[:, 2]
-    vx[:, 1, 2], vx[:, 2, 0], vx[:, 2, 1] = -v[:, 0], -v[:, 1], v[:, 0]
-    down = c < -1 + 1e-12
-    denom = np.where(down, 1.0, 1.0 + c)
-    r0 = np.eye(3)[None] + vx + vx @ vx / denom[:, None, None]
-    r0[down] = np.diag([1.0, -1.0, -1.0])
-    cr, sr = np.cos(roll), np.sin(roll)
-    rz = np.zeros((m, 3, 3))
-    rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = cr, -sr, sr, cr, 1.0
-    np.matmul(r0, rz, out=out)
-    return out
+_beam_frames = beam_frames  # the planner's former private copy, now geometry's one formula
 
 
-def evaluate_hands(request, cand: Candidates, shape=None) -> np.ndarray:
-    """(M, H) hand clearances, mm."""
-    shape = shape or cone_shape(request.projector)
-    return hand_clearance(request.hands, cand.source, cand.rotation, shape)
+def evaluate_hands(request, cand: Candidates, cone=None) -> np.ndarray:
+    """(M, H) hand clearances, mm, to ``cone`` (an :class:`carmnav.geometry.XRayCone`; default: the
+    projector's rectangular cone)."""
+    cone = cone if cone is not None else cone_shape(request.projector)
+    return hand_clearance(request.hands, cand.source, cand.rotation, cone)
 
 
-def evaluate_collisions(request, cand: Candidates, exact: bool = False) -> dict[str, np.ndarray]:
-    return collision_clearances(request, cand.source, cand.rotation, exact=exact)
+def evaluate_collisions(request, cand: Candidates, exact: bool = False, surface_tree=None) -> dict[str, np.ndarray]:
+    """Housing clearances (name -> (M,) mm) of the candidates (:func:`collision_clearances`)."""
+    return collision_clearances(request, cand.source, cand.rotation, exact=exact, surface_tree=surface_tree)
 
 
 def costs(request, cand: Candidates) -> dict[str, np.ndarray]:

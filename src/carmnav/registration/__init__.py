@@ -2,8 +2,9 @@
 
 - :func:`register` finds ``tracker_from_ct`` by maximising the similarity of X-rays (log-converted) and DRRs:
   ROI crop, image and volume pyramids, CMA-ES global stage, Levenberg-Marquardt on batched finite differences,
-  one or several views (biplane), a mask or label subset (one vertebra). Returns a :class:`Result` with the pose,
-  similarity, convergence verdict, trace and covariance.
+  one or several views (biplane), a mask or label subset (one vertebra); options in one frozen
+  :class:`RegistrationSettings` (or as keywords). Returns a :class:`Result` with the pose, similarity, convergence
+  verdict, trace and an uncalibrated covariance (``Result.covariance_calibrated`` False).
 - Metrics on log images with masks: :func:`ncc`, :func:`gradient_correlation`, :func:`patch_ncc`,
   :func:`multiscale_ncc`, :func:`mutual_information` (and :class:`Metric` with residual forms).
 - :func:`evaluate`: seeded random initial offsets, mTRE over a target region, success rate, capture range, time.
@@ -22,12 +23,30 @@ from carmnav.registration._metrics import (
 )
 from carmnav.registration._overlay import overlay_image, write_overlay
 from carmnav.registration._pose import cov_about_origin, offset_params, perturb
-from carmnav.registration._register import Result, prepared_volume, register, register_once, target_points
+from carmnav.registration._register import (
+    AT_BOUND_FRACTION,
+    DEPTH_STD_MAX_MM,
+    NCC_THRESHOLD,
+    NCC_THRESHOLD_MASKED,
+    SIMILARITY_THRESHOLD_GC,
+    RegistrationSettings,
+    Result,
+    prepared_volume,
+    register,
+    register_once,
+    target_points,
+)
 from carmnav.registration._simulate import carm_view, simulate_views
 from carmnav.registration._views import View, as_views
 
 __all__ = [
+    "AT_BOUND_FRACTION",
+    "DEPTH_STD_MAX_MM",
     "METRICS",
+    "NCC_THRESHOLD",
+    "NCC_THRESHOLD_MASKED",
+    "SIMILARITY_THRESHOLD_GC",
+    "RegistrationSettings",
     "Evaluation",
     "Metric",
     "Result",

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from carmnav.errors import InputError
+from carmnav.geometry import apply
 from carmnav.registration._pose import perturb
 
 __all__ = ["Evaluation", "evaluate", "mtre", "random_offsets"]
@@ -17,8 +18,8 @@ def mtre(tracker_from_ct_a: np.ndarray, tracker_from_ct_b: np.ndarray, p_ct: np.
     """Mean target registration error (mm): mean distance between the target points p_ct (N, 3) mapped by the two
     poses into the tracker frame."""
     p = np.asarray(p_ct, dtype=float)
-    a = p @ tracker_from_ct_a[:3, :3].T + tracker_from_ct_a[:3, 3]
-    b = p @ tracker_from_ct_b[:3, :3].T + tracker_from_ct_b[:3, 3]
+    a = apply(tracker_from_ct_a, p)
+    b = apply(tracker_from_ct_b, p)
     return float(np.linalg.norm(a - b, axis=1).mean())
 
 
@@ -104,7 +105,7 @@ def evaluate(register_fn, tracker_from_ct_true: np.ndarray, target_ct, *, n: int
         raise InputError("evaluate() needs the X-rays (or a callable k -> X-rays)")
     p = np.asarray(target_ct, dtype=float)
     truth = np.asarray(tracker_from_ct_true, dtype=float)
-    centre = (p.mean(axis=0) @ truth[:3, :3].T) + truth[:3, 3]
+    centre = apply(truth, p.mean(axis=0))
     offs = random_offsets(n, max_translation_mm, max_rotation_deg, seed)
     init_e, fin_e, times, conv, results = [], [], [], [], []
     for k, x in enumerate(offs):

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from carmnav.drr._ncc import ncc_batch
+from carmnav.drr._ncc import unit_normalised as _unit
 from carmnav.errors import InputError
 
 __all__ = ["METRICS", "Metric", "ncc", "gradient_correlation", "patch_ncc", "multiscale_ncc", "mutual_information",
@@ -43,13 +45,6 @@ def _check(fixed, drr, mask):
         if m.shape != f.shape:
             raise InputError(f"mask shape {m.shape} does not match the image shape {f.shape}")
     return f, d, m, single
-
-
-def _unit(x: np.ndarray, axis=-1) -> np.ndarray:
-    """x minus its mean, divided by its norm, along ``axis`` (zero where x is constant)."""
-    x = x - x.mean(axis=axis, keepdims=True)
-    n = np.sqrt((x * x).sum(axis=axis, keepdims=True))
-    return np.where(n > _EPS, x / np.maximum(n, _EPS), 0.0)
 
 
 # --- residual forms ---------------------------------------------------------------------------------------------
@@ -143,6 +138,8 @@ class Metric:
         f, d, m, single = _check(fixed, drr, mask)
         if self.name == "mi":
             v = np.array([_mi(f[m], x[m], self.bins) for x in d])
+        elif self.name == "ncc":
+            v = ncc_batch(f, d, m)  # the one NCC (carmnav.drr); NaN where an image is constant over the mask
         else:
             r = self.residual(f, d, m)
             v = 1.0 - 0.5 * (r * r).sum(axis=1)
@@ -173,7 +170,9 @@ def get_metric(metric) -> Metric:
 
 
 def ncc(fixed, drr, mask=None):
-    """Normalised cross-correlation (the paper's correlation coefficient) over the masked pixels."""
+    """Normalised cross-correlation (the paper's correlation coefficient) over the masked pixels: float for one
+    DRR (rows, cols), (B,) for a batch; NaN where an image is constant. Computed by :func:`carmnav.drr.ncc`'s
+    batched form (one implementation), with this package's input checks."""
     return Metric("ncc").value(fixed, drr, mask)
 
 

@@ -1,36 +1,139 @@
 """``register``: the rigid pose of a CT in the tracker frame from X-rays with known geometry.
 
-Pipeline (docs/registration.md):
-1. Views: each X-ray is log-converted, checked, cropped to where the target region projects at the initial pose
-   (plus a margin) and block-averaged into a pyramid (coarse about 32 px, fine about 128 px along the long side).
-2. Volume: :func:`carmnav.drr.prepare` once (mask / label subset for one vertebra), pooled to the pyramid level
-   whose voxels match the pixel footprint at the target.
-3. Global stage (coarsest level): CMA-ES over the 6 pose parameters, one batched render per generation.
-4. Local stages (coarse to fine): Levenberg-Marquardt (Gauss-Newton with damping) on the metric's residual with
-   central-difference Jacobians, each stencil one batched render; L-BFGS for mutual information.
-5. Result: pose, similarity, NCC per view, convergence verdict, and a covariance from the Gauss-Newton Hessian.
+Pipeline (docs/registration.md), one function per step of :func:`register_once`:
+1. Views (:func:`_views_step`): each X-ray is log-converted, checked, cropped to where the target region projects
+   at the initial pose (plus a margin) and block-averaged into a pyramid (coarse about 32 px, fine about 128 px
+   along the long side); the volume is prepared once (mask / label subset for one vertebra) and, per level,
+   pooled to the pyramid level whose voxels match the pixel footprint at the target (:func:`_level`).
+2. Global stage (:func:`_global_stage`, coarsest level): CMA-ES over the pose parameters, one batched render per
+   generation.
+3. Local stages (:func:`_local_stage`, coarse to fine): Levenberg-Marquardt (Gauss-Newton with damping) on the
+   metric's residual with central-difference Jacobians, each stencil one batched render; L-BFGS for mutual
+   information.
+4. Depth refinement (:func:`_depth_refinement`, one view only): a 1-D search along the beam one level finer.
+5. Covariance (:func:`_covariance_step`): from the Gauss-Newton Hessian, scaled by the residual autocorrelation.
+6. Verdict (:func:`_verdict`): NCC per view, similarity, bounds, and (one view) the depth flag.
 
-Pose update: left perturbation in the tracker frame about the target centre (see ``_pose``).
+DRRs are rendered with ``method="fast"``: the exact radiological path summed in voxel-column runs, the same line
+integrals as the ``"exact"`` Siddon renderer the simulated X-rays use (they agree to float32 rounding), not an
+independent (e.g. Joseph-interpolated) model. Pose update: left perturbation in the tracker frame about the
+target centre (see ``_pose``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from carmnav.ct import LabelMap, Volume
+from carmnav.ct import Volume
 from carmnav.drr import MAX_LEVEL, DRRVolume, prepare, render
+from carmnav.drr._ncc import ncc_batch
 from carmnav.errors import GeometryError, InputError
-from carmnav.geometry import check_rigid
+from carmnav.geometry import apply, check_rigid
 from carmnav.registration._covariance import residual_autocorrelation_factor
 from carmnav.registration._metrics import Metric, get_metric
 from carmnav.registration._optimise import cma_es, fd_jacobian, lbfgs, levenberg_marquardt
 from carmnav.registration._pose import cov_about_origin, offset_params, perturb_batch
-from carmnav.registration._views import as_views, crop_view, view_level
+from carmnav.registration._views import as_views, crop_view, quantisation, view_level
 
-__all__ = ["Result", "register", "register_once", "target_points", "prepared_volume"]
+__all__ = ["Result", "RegistrationSettings", "register", "register_once", "target_points", "prepared_volume",
+           "SIMILARITY_THRESHOLD_GC", "DEPTH_STD_MAX_MM", "AT_BOUND_FRACTION", "NCC_THRESHOLD",
+           "NCC_THRESHOLD_MASKED"]
+
+# --- thresholds (issue 10 re-validates them on held-out cases) --------------------------------------------------
+SIMILARITY_THRESHOLD_GC = 0.8
+"""Default ``similarity_threshold`` of the verdict for gradient correlation without a mask. Chosen at commit
+a84e7a4 on the chest-CT benchmark (benchmarks/README_registration.md, 50 cases, seed 0): wrong optima ended at GC
+0.63-0.74, right ones at about 0.97. Not validated on an independent set: at d0ae94b one wrong optimum of the same
+set (case 8, AP) ended at 0.809 and passed it (the depth flag caught it)."""
+
+DEPTH_STD_MAX_MM = 0.2
+"""Default ``depth_std_max_mm``: one view's depth along the beam is flagged unreliable above this 1-sigma (mm).
+Chosen at commit d0ae94b on 5 of the 50 chest-CT benchmark cases (one AP view, 512^2 detector at 0.6 mm, source
+600 mm from the target): good results had a depth std of 0.05-0.09 mm, the wrong optimum (case 8) 0.37 mm. Tuned,
+not validated; the std it is compared with comes from the uncalibrated covariance (``Result.covariance_calibrated``
+is False)."""
+
+AT_BOUND_FRACTION = 0.8
+"""A result whose offset from the initial pose exceeds this fraction of the search box (``max_translation_mm``,
+``max_rotation_deg``) in some component is reported as at a bound (not converged). Set at commit 8901e00 with the
+phantom test ``test_pose_at_bound_is_reported`` (a 6 mm in-plane pull against a 3 mm box); no benchmark case ends
+near the default 60 mm / 30 deg box, so the value is a choice, not a measurement."""
+
+NCC_THRESHOLD = 0.9
+"""Default ``ncc_threshold`` (every view's final NCC must reach it) without a mask."""
+
+NCC_THRESHOLD_MASKED = 0.7
+"""Default ``ncc_threshold`` with a mask: a DRR of one vertebra cannot explain the whole X-ray."""
+
+
+@dataclass(frozen=True)
+class RegistrationSettings:
+    """The options of one registration run (:func:`register_once`); every field is also a keyword option there.
+
+    metric : "gc" (gradient correlation, default: the most accurate on scatter-blurred simulated X-rays in our
+        benchmark), "ncc" (the paper's correlation coefficient), "patch_ncc", "multiscale_ncc" or "mi"
+        (optimised by L-BFGS instead of Gauss-Newton). The verdict always uses NCC.
+    hu_threshold : HU below which voxels do not attenuate (air and noise out; -800 as Plastimatch).
+    margin_mm : detector margin around the projected target box, mm at the detector.
+    coarse_px, fine_px : long side of the coarsest and finest pyramid images, pixels.
+    global_search : run CMA-ES on the coarsest level first (capture range); ``global_sigma_mm`` its initial step
+        (displacement at the target radius), ``global_generations`` its length (16 poses each).
+    max_translation_mm, max_rotation_deg : bounds on the offset from the initial pose (a result beyond
+        :data:`AT_BOUND_FRACTION` of them is not converged).
+    max_iterations : Levenberg-Marquardt iterations per round (L-BFGS: twice as many).
+    ncc_threshold : the verdict: every view's final NCC must reach it. None: :data:`NCC_THRESHOLD`, or
+        :data:`NCC_THRESHOLD_MASKED` with a mask.
+    similarity_threshold : the verdict on the optimised metric (mean over views). None:
+        :data:`SIMILARITY_THRESHOLD_GC` for "gc" without a mask, else no threshold.
+    scatter : model a smooth scatter field per view (``exp(-xray) ~ g (exp(-drr) + S)``), fitted before and after
+        each local stage; ``scatter_sigma_mm`` its smoothing at coarse levels, ``scatter_sigma_fine_mm`` at the
+        finest (detector mm; 0: no narrow round). ``refine_max_mm``: the narrow round is undone if it moves a
+        corner of the target box by more than this.
+    depth_search_mm : one view only: after the last level, a 1-D cost profile along the beam over +-this (mm), one
+        pyramid level finer, then ``depth_refine_iterations`` Levenberg-Marquardt iterations (6-DOF) at that level
+        (0: off). ``depth_std_max_mm``: the threshold of ``Result.depth_reliable`` (:data:`DEPTH_STD_MAX_MM`).
+    seed : CMA-ES seed (the result is deterministic for a given seed).
+    """
+
+    metric: str | Metric = "gc"
+    hu_threshold: float | None = -800.0
+    margin_mm: float = 60.0
+    coarse_px: int = 32
+    fine_px: int = 128
+    global_search: bool = True
+    global_sigma_mm: float = 6.0
+    global_generations: int = 10
+    max_translation_mm: float = 60.0
+    max_rotation_deg: float = 30.0
+    max_iterations: int = 15
+    ncc_threshold: float | None = None
+    similarity_threshold: float | None = None
+    scatter: bool = True
+    scatter_sigma_mm: float = 30.0
+    scatter_sigma_fine_mm: float = 5.0
+    refine_max_mm: float = 3.0
+    depth_search_mm: float = 6.0
+    depth_std_max_mm: float = DEPTH_STD_MAX_MM
+    depth_refine_iterations: int = 6
+    seed: int = 0
+
+
+_SETTING_NAMES = frozenset(f.name for f in dataclasses.fields(RegistrationSettings))
+
+
+def _settings(settings: RegistrationSettings | None, options: dict, caller: str) -> RegistrationSettings:
+    """``settings`` (default: the defaults) with the keyword ``options`` replacing its fields."""
+    if settings is not None and not isinstance(settings, RegistrationSettings):
+        raise InputError(f"settings must be a RegistrationSettings, got {type(settings).__name__}")
+    unknown = sorted(set(options) - _SETTING_NAMES)
+    if unknown:
+        raise TypeError(f"{caller}() got an unexpected keyword argument {unknown[0]!r}")
+    base = settings if settings is not None else RegistrationSettings()
+    return dataclasses.replace(base, **options) if options else base
 
 
 @dataclass(eq=False)
@@ -50,6 +153,9 @@ class Result:
         pixel noise is correlated, pessimistic when the residual is mostly model mismatch).
     covariance_centre : the same about ``centre_tracker`` (the target centre, tracker frame, mm): rotation and
         translation decoupled there.
+    covariance_calibrated : False: the covariance (and ``depth_std_mm`` from it) is a noise-model estimate that no
+        validation run has calibrated; the benchmark measured the actual spread at 2-8x its std (bias, not noise).
+        Do not read it as a confidence region.
     offset_from_initial : (6,) [rotvec rad, translation mm] about the initial target centre.
     covariance_factor : F, the sum of the final residual image's autocorrelation coefficients (lags <= 8 px); the
         covariances are the independent-pixel Gauss-Newton ones times F (N / F effective independent pixels).
@@ -80,6 +186,7 @@ class Result:
     depth_std_mm: float | None = None
     depth_reliable: bool = True
     depth_search: dict | None = None
+    covariance_calibrated: bool = False
 
     def to_json(self) -> dict:
         """JSON-able summary (matrices as nested lists)."""
@@ -97,6 +204,7 @@ class Result:
             "covariance_parameters": "[rotvec_x, rotvec_y, rotvec_z (rad), t_x, t_y, t_z (mm)], left perturbation "
                                      "in the tracker frame (covariance: about the tracker origin; "
                                      "covariance_centre: about centre_tracker_mm)",
+            "covariance_calibrated": bool(self.covariance_calibrated),
             "centre_tracker_mm": None if self.centre_tracker is None else self.centre_tracker.tolist(),
             "offset_from_initial": None if self.offset_from_initial is None else self.offset_from_initial.tolist(),
             "levels": self.levels,
@@ -110,19 +218,14 @@ class Result:
 
 
 def prepared_volume(volume, mask=None, labels=None, hu_threshold: float | None = -800.0) -> DRRVolume:
-    """The :class:`DRRVolume` registration renders (cached on the Volume for LabelMap / no masks)."""
+    """The :class:`DRRVolume` registration renders: ``volume`` itself when prepared, else
+    ``carmnav.drr.prepare(volume, ..., cache=True)``, kept in the Volume's own cache under the options' values (a
+    LabelMap by its content; a mask array is prepared again each call)."""
     if isinstance(volume, DRRVolume):
         return volume
     if not isinstance(volume, Volume):
         raise InputError(f"register() needs a carmnav.ct.Volume or a prepared DRRVolume, got {type(volume).__name__}")
-    lab_key = tuple(labels) if isinstance(labels, list | tuple | set) else labels
-    key = ("registration.prepare", id(mask) if mask is not None else None, lab_key, hu_threshold)
-    dv = volume._cache.get(key)
-    if dv is None:
-        dv = prepare(volume, mask=mask, labels=labels, hu_threshold=hu_threshold)
-        if mask is None or isinstance(mask, LabelMap):
-            volume._cache[key] = dv
-    return dv
+    return prepare(volume, mask=mask, labels=labels, hu_threshold=hu_threshold, cache=True)
 
 
 def _box_corners(lo, hi) -> np.ndarray:
@@ -135,7 +238,7 @@ def target_points(dv: DRRVolume, roi=None) -> np.ndarray:
     if roi is None:
         n = np.array(dv.shape) - 1
         c = _box_corners(np.zeros(3), n)
-        return c @ dv.ct_from_voxel[:3, :3].T + dv.ct_from_voxel[:3, 3]
+        return apply(dv.ct_from_voxel, c)
     if hasattr(roi, "bbox_min_ct"):
         return _box_corners(roi.bbox_min_ct, roi.bbox_max_ct)
     p = np.asarray(roi, dtype=float)
@@ -187,6 +290,8 @@ class _Stage:
         return perturb_batch(self.ref, np.atleast_2d(s) * self.scale, self.centre)
 
     def drrs(self, s: np.ndarray) -> list[np.ndarray]:
+        """Per view, the (B, rows, cols) DRRs at parameters s (B, 6) through the scatter field. ``method="fast"``
+        is the exact path in column runs (the simulator's line integrals, to rounding), not an interpolating one."""
         poses = self.poses(s)
         self.renders += len(poses) * len(self.views)
         out = [render(self.vol, poses, v.projector, method="fast") for v in self.views]
@@ -217,14 +322,14 @@ class _Stage:
         poses = self.poses(np.concatenate([e, -e]))
         out = np.zeros(6)
         for v in self.views:
-            uv = np.stack([v.projector.project(p_ct @ t[:3, :3].T + t[:3, 3]) for t in poses])
+            uv = np.stack([v.projector.project(apply(t, p_ct)) for t in poses])
             d = (uv[:6] - uv[6:]) / 2.0
             out = np.maximum(out, np.sqrt(np.nanmean((d * d).sum(axis=2), axis=1)))
         return out
 
     def ncc(self, s: np.ndarray) -> np.ndarray:
-        ncc = Metric("ncc")
-        return np.array([ncc.value(v.image, d[0], v.mask) for v, d in zip(self.views, self.drrs(s), strict=True)])
+        """(n_views,) NCC of each view with its DRR at parameters s (6,): :func:`carmnav.drr.ncc`'s batched form."""
+        return np.array([ncc_batch(v.image, d[:1], v.mask)[0] for v, d in zip(self.views, self.drrs(s), strict=True)])
 
 
 def _levels(size_px: int, coarse_px: int, fine_px: int) -> tuple[int, int]:
@@ -238,34 +343,37 @@ def _levels(size_px: int, coarse_px: int, fine_px: int) -> tuple[int, int]:
     return coarse, fine
 
 
-def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, **kwargs) -> Result:
+def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, roi=None, mask=None, labels=None,
+             settings: RegistrationSettings | None = None, **options) -> Result:
     """Register ``volume`` to ``xrays``: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
 
-    One run of the pipeline (see :func:`register_once` for every option); when its verdict fails on the
-    similarity or (one view) its depth is flagged unreliable, one run without the global stage (local descent
-    from the start), then up to ``restarts`` more runs with another CMA-ES seed and a 1.5x wider global step, until
-    one passes; the best by similarity is kept (``Result.attempts`` counts the runs; times add up).
+    One run of the pipeline (see :func:`register_once` for the arguments and :class:`RegistrationSettings` for
+    every option, given as ``settings=`` or keyword options); when its verdict fails on the similarity or (one
+    view) its depth is flagged unreliable, one run without the global stage (local descent from the start), then
+    up to ``restarts`` more runs with another CMA-ES seed and a 1.5x wider global step, until one passes; the best
+    by similarity is kept (``Result.attempts`` counts the runs; times add up).
     """
     t0 = time.perf_counter()
-    best = register_once(volume, xrays, initial_tracker_from_ct, **kwargs)
-    attempts = 1
-    seed = kwargs.pop("seed", 0)
-    sigma = kwargs.pop("global_sigma_mm", 6.0)
+    s = _settings(settings, options, "register")
+
+    def once(run_settings):
+        return register_once(volume, xrays, initial_tracker_from_ct, roi=roi, mask=mask, labels=labels,
+                             settings=run_settings)
 
     def poor(r):
         return r.low_similarity or not r.depth_reliable
 
-    if poor(best) and restarts > 0 and kwargs.get("global_search", True):
+    best = once(s)
+    attempts = 1
+    if poor(best) and restarts > 0 and s.global_search:
         # First a local-only run: from a start that is already close the global stage can jump to a wrong optimum.
-        kw = {**kwargs, "global_search": False}
-        res = register_once(volume, xrays, initial_tracker_from_ct, seed=seed, global_sigma_mm=sigma, **kw)
+        res = once(dataclasses.replace(s, global_search=False))
         attempts += 1
         if res.similarity > best.similarity:
             best = res
     k = 1
-    while poor(best) and k <= restarts and kwargs.get("global_search", True):
-        res = register_once(volume, xrays, initial_tracker_from_ct, seed=seed + k,
-                            global_sigma_mm=sigma * 1.5 ** k, **kwargs)
+    while poor(best) and k <= restarts and s.global_search:
+        res = once(dataclasses.replace(s, seed=s.seed + k, global_sigma_mm=s.global_sigma_mm * 1.5 ** k))
         attempts += 1
         k += 1
         if res.similarity > best.similarity:
@@ -275,36 +383,8 @@ def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, 
     return best
 
 
-def register_once(
-    volume,
-    xrays,
-    initial_tracker_from_ct=None,
-    *,
-    metric: str | Metric = "gc",
-    roi=None,
-    mask=None,
-    labels=None,
-    hu_threshold: float | None = -800.0,
-    margin_mm: float = 60.0,
-    coarse_px: int = 32,
-    fine_px: int = 128,
-    global_search: bool = True,
-    global_sigma_mm: float = 6.0,
-    global_generations: int = 10,
-    max_translation_mm: float = 60.0,
-    max_rotation_deg: float = 30.0,
-    max_iterations: int = 15,
-    ncc_threshold: float | None = None,
-    similarity_threshold: float | None = None,
-    scatter: bool = True,
-    scatter_sigma_mm: float = 30.0,
-    scatter_sigma_fine_mm: float = 5.0,
-    refine_max_mm: float = 3.0,
-    depth_search_mm: float = 6.0,
-    depth_std_max_mm: float = 0.2,
-    depth_refine_iterations: int = 6,
-    seed: int = 0,
-) -> Result:
+def register_once(volume, xrays, initial_tracker_from_ct=None, *, roi=None, mask=None, labels=None,
+                  settings: RegistrationSettings | None = None, **options) -> Result:
     """One registration run: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
 
     volume : :class:`carmnav.ct.Volume` (HU) or a prepared :class:`carmnav.drr.DRRVolume` (reuse one across calls).
@@ -313,197 +393,331 @@ def register_once(
         projector a posed :class:`carmnav.geometry.Projector` (its ``tracker_from_source``), mask (rows, cols)
         bool, False for collimated / overlaid pixels.
     initial_tracker_from_ct : (4, 4) starting pose (default identity).
-    metric : "gc" (gradient correlation, default: the most accurate on scatter-blurred simulated X-rays in our
-        benchmark), "ncc" (the paper's correlation coefficient), "patch_ncc", "multiscale_ncc" or "mi"
-        (optimised by L-BFGS instead of Gauss-Newton). The verdict always uses NCC.
     roi : target region: a :class:`carmnav.ct.ROI` (e.g. ``roi(labels, "vertebrae_L1")``) or (N, 3) CT points, mm.
         Sets the rotation centre, the detector crop and the parameter scaling. Default: the rendered volume's box.
     mask, labels : restrict the rendered volume (as :func:`carmnav.drr.prepare`): a LabelMap and label names, e.g.
         to register one vertebra; the ROI then defaults to the labelled voxels.
-    hu_threshold : HU below which voxels do not attenuate (air and noise out; -800 as Plastimatch).
-    margin_mm : detector margin around the projected target box, mm at the detector.
-    coarse_px, fine_px : long side of the coarsest and finest pyramid images, pixels.
-    global_search : run CMA-ES on the coarsest level first (capture range); ``global_sigma_mm`` its initial step
-        (displacement at the target radius), ``global_generations`` its length (16 poses each).
-    max_translation_mm, max_rotation_deg : bounds on the offset from the initial pose (a result at a bound is not
-        converged).
-    ncc_threshold : the verdict: every view's final NCC must reach it. Default 0.9, or 0.7 with ``mask`` (a DRR
-        of one vertebra cannot explain the whole X-ray).
-    similarity_threshold : the verdict on the optimised metric (mean over views). Default 0.8 for "gc" without a
-        mask (wrong optima on the chest CT ended at 0.63-0.74, right ones at about 0.97), else none.
-    scatter : model a smooth scatter field per view (``exp(-xray) ~ g (exp(-drr) + S)``), fitted before and after
-        each local stage; ``scatter_sigma_mm`` its smoothing at coarse levels, ``scatter_sigma_fine_mm`` at the
-        finest (detector mm; 0: no narrow round). ``refine_max_mm``: the narrow round is undone if it moves
-        a corner of the target box by more than this.
-    depth_search_mm : one view only: after the last level, a 1-D cost profile along the beam over +-this (mm), one
-        pyramid level finer, then ``depth_refine_iterations`` Levenberg-Marquardt iterations (6-DOF) at that level
-        (0: off). ``depth_std_max_mm``: the threshold of ``Result.depth_reliable``.
-    seed : CMA-ES seed (the result is deterministic for a given seed).
+    settings : a :class:`RegistrationSettings`; keyword ``options`` (its field names: ``metric="ncc"``,
+        ``global_search=False``, ...) replace its fields.
+
+    The steps, each a function of this module: views and volume (:func:`_views_step`), per pyramid level
+    (:func:`_level`) the global stage on the coarsest (:func:`_global_stage`) and the local stage
+    (:func:`_local_stage`), the depth refinement of one view (:func:`_depth_refinement`), the covariance
+    (:func:`_covariance_step`) and the verdict (:func:`_verdict`).
     """
     t0 = time.perf_counter()
+    s = _settings(settings, options, "register_once")
+    pb = _views_step(volume, xrays, initial_tracker_from_ct, roi, mask, labels, s)
+    trace: list = []
+    levels_info: list = []
+    pose = pb.init.copy()
+    iterations = 0
+    out = None
+    for k in range(pb.n_stages):
+        lvl = _level(pb, k, pose)
+        z = _global_stage(pb, lvl, trace) if k == 0 and s.global_search else lvl.zero
+        out = _local_stage(pb, lvl, z, trace)
+        pose = out.pose
+        iterations += out.iterations
+        levels_info.append(out.info)
+    final = _Final(out.stage, out.s, out.cost, out.last, out.at_bound, None)
+    if len(pb.views) == 1 and s.depth_search_mm > 0:
+        pose, final = _depth_refinement(pb, pose, final, lvl.h)
+    ncc_views = final.stage.ncc(final.s)
+    sim = float(1.0 - final.cost) if pb.metric.has_residual else float(-final.cost)
+    cov_c, cov_o, cov_factor = _covariance_step(pb, pose, final, lvl.h)
+    v = _verdict(pb, pose, sim, ncc_views, final.at_bound, cov_c, final.depth)
+    return Result(
+        tracker_from_ct=pose,
+        similarity=sim,
+        metric=pb.metric.name,
+        ncc=ncc_views,
+        converged=v.converged,
+        message=v.message,
+        iterations=iterations,
+        time_s=time.perf_counter() - t0,
+        trace=trace,
+        covariance=cov_o,
+        covariance_centre=cov_c,
+        centre_tracker=final.stage.centre,
+        initial_tracker_from_ct=pb.init,
+        offset_from_initial=offset_params(pose, pb.init, pb.centre_at(pb.init)),
+        levels=levels_info,
+        low_similarity=v.low_similarity,
+        covariance_factor=cov_factor,
+        depth_std_mm=v.depth_std_mm,
+        depth_reliable=v.depth_reliable,
+        depth_search=final.depth,
+        covariance_calibrated=False,
+    )
+
+
+# --- step 1: views, volume and the problem every step shares ----------------------------------------------------
+@dataclass(eq=False)
+class _Problem:
+    """What the steps share: the settings with the verdict's thresholds resolved, the checked views and their crops
+    (pyramid-aligned), per view the (coarsest, finest) pyramid level, the prepared volume, the metric, the initial
+    pose, the target (centre and box corners in the CT frame, mm; RMS radius, mm) and the search box (scaled
+    parameters, about the initial pose)."""
+
+    settings: RegistrationSettings
+    ncc_threshold: float
+    similarity_threshold: float | None
+    views: list
+    crops: list
+    pyramid: list
+    n_stages: int
+    dv: DRRVolume
+    metric: Metric
+    init: np.ndarray
+    centre_ct: np.ndarray
+    radius: float
+    box_ct: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def centre_at(self, pose: np.ndarray) -> np.ndarray:
+        """(3,) the target centre in the tracker frame at ``pose`` (tracker_from_ct), mm."""
+        return apply(pose, self.centre_ct[None])[0]
+
+    def at_bound(self, pose: np.ndarray, scale: np.ndarray) -> bool:
+        """Whether the offset of ``pose`` from the initial pose (about the initial target centre, scaled units)
+        lies beyond :data:`AT_BOUND_FRACTION` of the search box's half-width in some component."""
+        x_fin = offset_params(pose, self.init, self.centre_at(self.init)) / scale
+        return bool(np.any(np.abs(x_fin) > AT_BOUND_FRACTION * self.upper))
+
+
+def _views_step(volume, xrays, initial_tracker_from_ct, roi, mask, labels, s: RegistrationSettings) -> _Problem:
+    """Check the views, prepare the volume, place the target, crop each view where the target projects at the
+    initial pose and choose the pyramid (step 1)."""
+    ncc_threshold = s.ncc_threshold
     if ncc_threshold is None:
-        ncc_threshold = 0.9 if mask is None else 0.7
-    metric = get_metric(metric)
+        ncc_threshold = NCC_THRESHOLD if mask is None else NCC_THRESHOLD_MASKED
+    metric = get_metric(s.metric)
+    similarity_threshold = s.similarity_threshold
     if similarity_threshold is None and metric.name == "gc" and mask is None:
-        similarity_threshold = 0.8
+        similarity_threshold = SIMILARITY_THRESHOLD_GC
     views = as_views(xrays)
     init = np.eye(4) if initial_tracker_from_ct is None else check_rigid(
         np.asarray(initial_tracker_from_ct, dtype=float), "initial tracker_from_ct")
-    dv = prepared_volume(volume, mask, labels, hu_threshold)
-    if roi is None and mask is not None:
-        roi = None  # the prepared (masked, cropped) volume's box is the labelled region
+    dv = prepared_volume(volume, mask, labels, s.hu_threshold)
+    # With a mask and no roi, the prepared (masked, cropped) volume's box is the labelled region.
     p_ct = target_points(dv, roi)
     centre_ct = p_ct.mean(axis=0)
     radius = float(max(10.0, np.sqrt(((p_ct - centre_ct) ** 2).sum(axis=1).mean())))
     box_ct = _box_corners(p_ct.min(axis=0), p_ct.max(axis=0))
+    box_tr = apply(init, box_ct)
+    crops0 = [crop_view(v, box_tr, s.margin_mm, 1) for v in views]
+    pyramid = [_levels(max(c.shape), s.coarse_px, s.fine_px) for c in crops0]
+    multiple = 2 ** max(c for c, _ in pyramid)
+    crops = [crop_view(v, box_tr, s.margin_mm, multiple) for v in views]
+    n_stages = max(c - f for c, f in pyramid) + 1
+    bound_rot = np.deg2rad(s.max_rotation_deg) * radius
+    lower = -np.r_[np.full(3, bound_rot), np.full(3, s.max_translation_mm)]
+    return _Problem(s, ncc_threshold, similarity_threshold, views, crops, pyramid, n_stages, dv, metric, init,
+                    centre_ct, radius, box_ct, lower, -lower)
 
-    def to_tracker(pose, p):
-        return p @ pose[:3, :3].T + pose[:3, 3]
 
-    # Crop each view where the target projects; choose the pyramid.
-    crops0 = [crop_view(v, to_tracker(init, box_ct), margin_mm, 1) for v in views]
-    lv = [_levels(max(c.shape), coarse_px, fine_px) for c in crops0]
-    multiple = 2 ** max(c for c, _ in lv)
-    crops = [crop_view(v, to_tracker(init, box_ct), margin_mm, multiple) for v in views]
-    n_stages = max(c - f for c, f in lv) + 1
-    trace: list = []
-    bound_rot = np.deg2rad(max_rotation_deg) * radius
-    lower = -np.r_[np.full(3, bound_rot), np.full(3, max_translation_mm)]
-    upper = -lower
+def _volume_level(dv: DRRVolume, px_mm: float) -> int:
+    """The volume pyramid level whose voxels are about ``px_mm`` (a pixel's footprint at the target)."""
+    return int(np.clip(np.floor(np.log2(max(px_mm / dv.spacing.min(), 1.0))), 0, MAX_LEVEL))
 
-    pose = init.copy()
-    iterations = 0
-    levels_info = []
+
+def _pixel_at_target(views, centre_tr: np.ndarray) -> float:
+    """The smallest pixel footprint at the target centre (tracker frame) over the views, mm."""
+    return min(v.projector.pixel_spacing_mm[0] / v.projector.magnification_at(centre_tr[None])[0] for v in views)
+
+
+@dataclass(eq=False)
+class _LevelSetup:
+    """One pyramid level ready to optimise: the stage, the bounds about its reference, the finite-difference steps
+    (scaled units), the search subspace ``basis`` (6, m) and ``lift`` (z in the subspace -> clipped parameters)."""
+
+    k: int
+    stage: _Stage
+    detector_levels: list
+    px: float
+    lo: np.ndarray
+    hi: np.ndarray
+    h: np.ndarray
+    basis: np.ndarray
+    h_z: np.ndarray
+    s_ref: np.ndarray
+
+    @property
+    def zero(self) -> np.ndarray:
+        return np.zeros(self.basis.shape[1])
+
+    def lift(self, z) -> np.ndarray:
+        return np.clip(self.s_ref + np.atleast_2d(z) @ self.basis.T, self.lo, self.hi)
+
+
+def _level(pb: _Problem, k: int, pose: np.ndarray) -> _LevelSetup:
+    """Pyramid stage ``k`` (0 = coarsest) about ``pose``: views and volume at that level, bounds, finite-difference
+    steps, the first scatter fit and, for one view below the finest level, the subspace without depth."""
+    s = pb.settings
+    vls = [max(f, c - k) for c, f in pb.pyramid]
+    sv = [view_level(cv, lvl) for cv, lvl in zip(pb.crops, vls, strict=True)]
+    # Volume level: voxels about the size of a pixel's footprint at the target (finest view decides).
+    centre_tr = pb.centre_at(pose)
+    px = _pixel_at_target(sv, centre_tr)
+    st = _Stage(sv, pb.dv, _volume_level(pb.dv, px), pb.metric, pose, centre_tr, pb.radius)
+    # Bounds relative to the initial pose, expressed about this stage's reference.
+    x_off = offset_params(pose, pb.init, pb.centre_at(pb.init)) / st.scale
+    lo, hi = pb.lower - x_off, pb.upper - x_off
+    if k == 0:
+        d0 = st.drrs(np.zeros(6))
+        for j, (v, d) in enumerate(zip(sv, d0, strict=True)):
+            if not np.any(d[0][v.mask] > 1e-6):
+                raise GeometryError(f"X-ray {j}: the detector sees none of the volume at the initial pose; check "
+                                    "the X-ray geometry (tracker_from_source) and initial_tracker_from_ct")
+    # Finite-difference steps: about half a pixel of target motion per parameter (a depth step is large in
+    # a single view, where depth changes only the magnification), within [0.2 mm, 16 px at the target].
+    sens = st.sensitivity(pb.box_ct)
+    h = np.clip(0.5 / np.maximum(sens, 1e-9), 0.2, 16.0 * px)
+    s_ref = np.zeros(6)
+    if s.scatter:
+        st.fit_scatter(s_ref)
+    # A single view sees depth along its beam only as magnification: keep it fixed except at the finest
+    # level, so that the flat direction cannot drift at coarse levels (or under the global search).
+    if len(sv) == 1 and k < pb.n_stages - 1:
+        b = np.r_[np.zeros(3), sv[0].projector.beam_direction]
+        basis = np.linalg.svd(np.eye(6) - np.outer(b, b))[0][:, :5]
+    else:
+        basis = np.eye(6)
+    h_z = np.abs(basis.T) @ h / np.maximum(np.abs(basis.T).sum(axis=1), 1e-12)
+    return _LevelSetup(k, st, vls, px, lo, hi, h, basis, h_z, s_ref.copy())
+
+
+# --- step 2: global stage -----------------------------------------------------------------------------------------
+def _global_stage(pb: _Problem, lvl: _LevelSetup, trace: list) -> np.ndarray:
+    """CMA-ES on the coarsest level from the initial pose (the capture range): the best z of the subspace."""
+    s = pb.settings
+    inf = np.full(lvl.basis.shape[1], np.inf)
+    z, _ = cma_es(lambda z: lvl.stage.cost(lvl.lift(z)), lvl.zero, sigma0=s.global_sigma_mm, lower=-inf,
+                  upper=inf, generations=s.global_generations, rng=s.seed, trace=trace, label="cma-es")
+    return z
+
+
+# --- step 3: local stages -----------------------------------------------------------------------------------------
+@dataclass(eq=False)
+class _LevelOutcome:
+    """A local stage's result: the pose and its parameters s about the stage's reference, the final cost, the last
+    Levenberg-Marquardt (Jacobian, residual) (None for L-BFGS or a subspace), the at-bound flag, iterations, the
+    ``Result.levels`` entry."""
+
+    stage: _Stage
+    pose: np.ndarray
+    s: np.ndarray
+    cost: float
+    last: tuple | None
+    at_bound: bool
+    iterations: int
+    info: dict
+
+
+def _local_stage(pb: _Problem, lvl: _LevelSetup, z: np.ndarray, trace: list) -> _LevelOutcome:
+    """Levenberg-Marquardt (L-BFGS for MI) at one level from z, alternating with the scatter field's fit.
+
+    Alternate: scatter field at the current pose, then the pose for that field. The field is smoothed widely first
+    (it must not absorb misregistration); at the finest level a last round with a narrow field removes the depth
+    bias a wide one leaves for a single view (about 1.5 mm on the chest CT). That round is kept only if it moves
+    the target box by less than ``refine_max_mm``; the verdict's cost is then judged with the wide field."""
+    s, st, metric, k = pb.settings, lvl.stage, pb.metric, lvl.k
+    m = lvl.basis.shape[1]
+    inf = np.full(m, np.inf)
+    stage_trace: list = []
+    it = 0
     last = None
-    for k in range(n_stages):
-        vls = [max(f, c - k) for c, f in lv]
-        sv = [view_level(cv, lvl) for cv, lvl in zip(crops, vls, strict=True)]
-        # Volume level: voxels about the size of a pixel's footprint at the target (finest view decides).
-        centre_tr = to_tracker(pose, centre_ct[None])[0]
-        px = min(v.projector.pixel_spacing_mm[0] / v.projector.magnification_at(centre_tr[None])[0] for v in sv)
-        vol_level = int(np.clip(np.floor(np.log2(max(px / dv.spacing.min(), 1.0))), 0, MAX_LEVEL))
-        st = _Stage(sv, dv, vol_level, metric, pose, centre_tr, radius)
-        # Bounds relative to the initial pose, expressed about this stage's reference.
-        x_off = offset_params(pose, init, to_tracker(init, centre_ct[None])[0]) / st.scale
-        lo, hi = lower - x_off, upper - x_off
-        if k == 0:
-            d0 = st.drrs(np.zeros(6))
-            for j, (v, d) in enumerate(zip(sv, d0, strict=True)):
-                if not np.any(d[0][v.mask] > 1e-6):
-                    raise GeometryError(f"X-ray {j}: the detector sees none of the volume at the initial pose; check "
-                                        "the X-ray geometry (tracker_from_source) and initial_tracker_from_ct")
-        # Finite-difference steps: about half a pixel of target motion per parameter (a depth step is large in
-        # a single view, where depth changes only the magnification), within [0.2 mm, 16 px at the target].
-        sens = st.sensitivity(box_ct)
-        h = np.clip(0.5 / np.maximum(sens, 1e-9), 0.2, 16.0 * px)
-        s = np.zeros(6)
-        if scatter:
-            st.fit_scatter(s)
-        # A single view sees depth along its beam only as magnification: keep it fixed except at the finest
-        # level, so that the flat direction cannot drift at coarse levels (or under the global search).
-        if len(sv) == 1 and k < n_stages - 1:
-            b = np.r_[np.zeros(3), sv[0].projector.beam_direction]
-            basis = np.linalg.svd(np.eye(6) - np.outer(b, b))[0][:, :5]
-        else:
-            basis = np.eye(6)
-        s_ref = s.copy()
-
-        def lift(z, s_ref=s_ref, basis=basis, lo=lo, hi=hi):
-            return np.clip(s_ref + np.atleast_2d(z) @ basis.T, lo, hi)
-
-        m = basis.shape[1]
-        zero = np.zeros(m)
-        h_z = np.abs(basis.T) @ h / np.maximum(np.abs(basis.T).sum(axis=1), 1e-12)
-        inf = np.full(m, np.inf)
-        if k == 0 and global_search:
-            z, c = cma_es(lambda z, st=st: st.cost(lift(z)), zero, sigma0=global_sigma_mm, lower=-inf, upper=inf,
-                          generations=global_generations, rng=seed, trace=trace, label="cma-es")
-        else:
-            z = zero
-        stage_trace: list = []
-        it = 0
-        # Alternate: scatter field at the current pose, then the pose for that field. The field is smoothed
-        # widely first (it must not absorb misregistration); at the finest level a last round with a narrow
-        # field removes the depth bias a wide one leaves for a single view (about 1.5 mm on the chest CT). That
-        # round is kept only if it moves the target box by less than ``refine_max_mm``.
-        sigmas = [scatter_sigma_mm, scatter_sigma_mm] if scatter else [None]
-        if scatter and k == n_stages - 1 and scatter_sigma_fine_mm:
-            sigmas.append(scatter_sigma_fine_mm)
-        for sig in sigmas:
-            z_before, c_before, last_before = z, None, last
-            if sig is not None:
-                st.fit_scatter(lift(z)[0], sigma_mm=sig)
-            if metric.has_residual:
-                z, c, n_it, last = levenberg_marquardt(lambda z, st=st: st.residual(lift(z)), z, h=h_z, lower=-inf,
-                                                       upper=inf, max_iterations=max_iterations, tol=0.05 * px,
-                                                       trace=stage_trace)
-            else:
-                z, c, n_it = lbfgs(lambda z, st=st: st.cost(lift(z)), z, h=h_z, lower=-inf, upper=inf,
-                                   max_iterations=2 * max_iterations, trace=stage_trace)
-                last = None
-            it += n_it
-            if sig is not None and sig == scatter_sigma_fine_mm and len(sigmas) == 3:
-                pa, pb = st.poses(np.concatenate([lift(z_before), lift(z)]))
-                moved = np.linalg.norm(to_tracker(pa, box_ct) - to_tracker(pb, box_ct), axis=1).max()
-                if moved > refine_max_mm:
-                    z, last = z_before, last_before
-                    del c_before
-        if len(sigmas) == 3:
-            # The verdict is judged with the wide field: a narrow one also explains part of a misregistration.
-            st.fit_scatter(lift(z)[0], sigma_mm=scatter_sigma_mm)
-            c = float(st.cost(lift(z))[0])
-        if m < 6:
-            last = None
-        s = lift(z)[0]
-        iterations += it
-        trace.extend(stage_trace)
-        for t in trace:
-            t.setdefault("level", k)
-            t["similarity"] = (1.0 - t["cost"]) if metric.has_residual else -t["cost"]
-        pose = st.poses(s)[0]
-        # At a bound: the offset from the initial pose (about the initial target centre, scaled units) within
-        # 20 % of the search box's half-width from one of its faces.
-        x_fin = offset_params(pose, init, to_tracker(init, centre_ct[None])[0]) / st.scale
-        at_bound = bool(np.any(np.abs(x_fin) > 0.8 * upper))
-        levels_info.append({"stage": k, "detector_levels": vls, "volume_level": vol_level,
-                            "scatter_mean": [None if q is None else float(q.mean()) for q in st.scatter],
-                            "image_px": [list(v.shape) for v in sv], "pixel_at_target_mm": px,
-                            "iterations": it, "renders": st.renders, "cost": c})
-        final_stage = st
-        final_s = s
-    depth = None
-    if len(views) == 1 and depth_search_mm > 0:
-        # Single view: depth along the beam is the flat direction. Search it in 1-D one pyramid level finer
-        # (magnification shows in twice as many pixels), then judge the result again at the finest LM level.
-        vls = [max(0, f - 1) for _, f in lv]
-        pose, depth = _depth_search(crops, vls, dv, metric, pose, centre_ct, radius,
-                                    scatter_sigma_fine_mm if scatter else None, depth_search_mm,
-                                    np.maximum(0.5 * h, 0.1), depth_refine_iterations)
-        st = _Stage(final_stage.views, dv, final_stage.vol_level, metric, pose,
-                    to_tracker(pose, centre_ct[None])[0], radius)
-        if scatter:
-            st.fit_scatter(np.zeros(6), sigma_mm=scatter_sigma_mm)
-        final_stage, final_s = st, np.zeros(6)
+    sigmas = [s.scatter_sigma_mm, s.scatter_sigma_mm] if s.scatter else [None]
+    if s.scatter and k == pb.n_stages - 1 and s.scatter_sigma_fine_mm:
+        sigmas.append(s.scatter_sigma_fine_mm)
+    for sig in sigmas:
+        z_before, last_before = z, last
+        if sig is not None:
+            st.fit_scatter(lvl.lift(z)[0], sigma_mm=sig)
         if metric.has_residual:
-            r, jac = fd_jacobian(st.residual, final_s, h)
-            c, last = 0.5 * float(r @ r), (jac, r)
+            z, c, n_it, last = levenberg_marquardt(lambda z: st.residual(lvl.lift(z)), z, h=lvl.h_z, lower=-inf,
+                                                   upper=inf, max_iterations=s.max_iterations, tol=0.05 * lvl.px,
+                                                   trace=stage_trace)
         else:
-            c, last = float(st.cost(final_s[None])[0]), None
-        x_fin = offset_params(pose, init, to_tracker(init, centre_ct[None])[0]) / st.scale
-        at_bound = bool(np.any(np.abs(x_fin) > 0.8 * upper))
-    # Verdict and covariance at the finest level.
-    ncc_views = final_stage.ncc(final_s)
-    sim = float(1.0 - c) if metric.has_residual else float(-c)
-    cov_stage = final_stage
+            z, c, n_it = lbfgs(lambda z: st.cost(lvl.lift(z)), z, h=lvl.h_z, lower=-inf, upper=inf,
+                               max_iterations=2 * s.max_iterations, trace=stage_trace)
+            last = None
+        it += n_it
+        if sig is not None and sig == s.scatter_sigma_fine_mm and len(sigmas) == 3:
+            pa, pb_ = st.poses(np.concatenate([lvl.lift(z_before), lvl.lift(z)]))
+            moved = np.linalg.norm(apply(pa, pb.box_ct) - apply(pb_, pb.box_ct), axis=1).max()
+            if moved > s.refine_max_mm:
+                z, last = z_before, last_before
+    if len(sigmas) == 3:
+        # The verdict is judged with the wide field: a narrow one also explains part of a misregistration.
+        st.fit_scatter(lvl.lift(z)[0], sigma_mm=s.scatter_sigma_mm)
+        c = float(st.cost(lvl.lift(z))[0])
+    if m < 6:
+        last = None
+    s_fin = lvl.lift(z)[0]
+    trace.extend(stage_trace)
+    for t in trace:
+        t.setdefault("level", k)
+        t["similarity"] = (1.0 - t["cost"]) if metric.has_residual else -t["cost"]
+    pose = st.poses(s_fin)[0]
+    info = {"stage": k, "detector_levels": lvl.detector_levels, "volume_level": st.vol_level,
+            "scatter_mean": [None if q is None else float(q.mean()) for q in st.scatter],
+            "image_px": [list(v.shape) for v in st.views], "pixel_at_target_mm": lvl.px,
+            "iterations": it, "renders": st.renders, "cost": c}
+    return _LevelOutcome(st, pose, s_fin, c, last, pb.at_bound(pose, st.scale), it, info)
+
+
+# --- step 4: depth refinement (one view) --------------------------------------------------------------------------
+@dataclass(eq=False)
+class _Final:
+    """The estimate the verdict and the covariance judge: its stage and parameters there, cost, last (Jacobian,
+    residual) or None, at-bound flag, and (one view) the depth search's record."""
+
+    stage: _Stage
+    s: np.ndarray
+    cost: float
+    last: tuple | None
+    at_bound: bool
+    depth: dict | None
+
+
+def _depth_refinement(pb: _Problem, pose: np.ndarray, final: _Final, h: np.ndarray) -> tuple[np.ndarray, _Final]:
+    """Single view: depth along the beam is the flat direction. Search it in 1-D one pyramid level finer
+    (magnification shows in twice as many pixels), then judge the result again at the finest LM level (its
+    stage rebuilt about the refined pose, the wide scatter field, the Jacobian by central differences)."""
+    s, metric = pb.settings, pb.metric
+    vls = [max(0, f - 1) for _, f in pb.pyramid]
+    pose, depth = _depth_search(pb.crops, vls, pb.dv, metric, pose, pb.centre_ct, pb.radius,
+                                s.scatter_sigma_fine_mm if s.scatter else None, s.depth_search_mm,
+                                np.maximum(0.5 * h, 0.1), s.depth_refine_iterations)
+    st = _Stage(final.stage.views, pb.dv, final.stage.vol_level, metric, pose, pb.centre_at(pose), pb.radius)
+    if s.scatter:
+        st.fit_scatter(np.zeros(6), sigma_mm=s.scatter_sigma_mm)
+    s0 = np.zeros(6)
+    if metric.has_residual:
+        r, jac = fd_jacobian(st.residual, s0, h)
+        c, last = 0.5 * float(r @ r), (jac, r)
+    else:
+        c, last = float(st.cost(s0[None])[0]), None
+    return pose, _Final(st, s0, c, last, pb.at_bound(pose, st.scale), depth)
+
+
+# --- step 5: covariance -------------------------------------------------------------------------------------------
+def _covariance_step(pb: _Problem, pose: np.ndarray, final: _Final, h: np.ndarray):
+    """(covariance_centre, covariance about the tracker origin, factor F) at the level of the final estimate:
+    ``F s^2 (J^T J)^-1`` with ``s^2 = |r|^2 / (N - 6)`` (None, None, F when J^T J is singular). Uncalibrated."""
+    depth, last = final.depth, final.last
+    cov_stage = final.stage
     if depth is not None and "jac_r" in depth:
         # The covariance at the level of the final estimate (the finer depth-refinement level), about the
         # final pose (the Jacobian there is at the LM's final iterate).
         jac, r = depth.pop("jac_r")
-        cov_stage = depth["stage"]
-        cov_stage = _Stage(cov_stage.views, dv, cov_stage.vol_level, metric, pose,
-                           to_tracker(pose, centre_ct[None])[0], radius)
+        d_st = depth["stage"]
+        cov_stage = _Stage(d_st.views, pb.dv, d_st.vol_level, pb.metric, pose, pb.centre_at(pose), pb.radius)
     elif last is None:  # MI path: the NCC residual's Jacobian gives the covariance
-        r, jac = fd_jacobian(_ncc_stage(final_stage).residual, final_s, h)
+        r, jac = fd_jacobian(_ncc_stage(final.stage).residual, final.s, h)
     else:
         jac, r = last
     if depth is not None:
@@ -522,33 +736,61 @@ def register_once(
         cov_o = cov_about_origin(cov_c, cov_stage.centre)
     except np.linalg.LinAlgError:
         cov_c = cov_o = None
+    return cov_c, cov_o, cov_factor
+
+
+# --- step 6: verdict ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Verdict:
+    converged: bool
+    message: str
+    low_similarity: bool
+    depth_std_mm: float | None
+    depth_reliable: bool
+
+
+def _verdict(pb: _Problem, pose: np.ndarray, sim: float, ncc_views: np.ndarray, at_bound: bool, cov_c,
+             depth: dict | None) -> _Verdict:
+    """Converged unless: no finite value, a view's NCC below ``ncc_threshold``, the optimised metric below
+    ``similarity_threshold``, or the pose at a bound. One view: the depth flag from the final covariance's 1-sigma
+    along the beam (``depth_std_max_mm``), the depth profile (its minimum at the edge of the search), and the
+    X-ray's quantisation (:func:`carmnav.registration._views.quantisation`: undithered grey levels, e.g. an 8-bit
+    PNG of a noise-free DRR, bias the depth by far more than the std says: 0.42 mm against 0.07 mm on the 1 mm
+    phantom at 512^2, see tests/registration/test_depth_quantised.py)."""
+    s, views = pb.settings, pb.views
     problems = []
     if not np.all(np.isfinite(pose)) or not np.isfinite(sim):
         problems.append("the optimiser produced no finite similarity")
-    low = [j for j, v in enumerate(ncc_views) if not v >= ncc_threshold]
+    low = [j for j, v in enumerate(ncc_views) if not v >= pb.ncc_threshold]
     if low:
         problems.append("final NCC " + ", ".join(f"{ncc_views[j]:.3f} (X-ray {j})" for j in low)
-                        + f" below the threshold {ncc_threshold:g}")
-    low_sim = similarity_threshold is not None and not sim >= similarity_threshold
+                        + f" below the threshold {pb.ncc_threshold:g}")
+    low_sim = pb.similarity_threshold is not None and not sim >= pb.similarity_threshold
     if low_sim:
-        problems.append(f"final {metric.name} {sim:.3f} below the threshold {similarity_threshold:g}")
+        problems.append(f"final {pb.metric.name} {sim:.3f} below the threshold {pb.similarity_threshold:g}")
     if at_bound:
-        problems.append(f"the pose reached a bound of the search (80 % of {max_translation_mm:g} mm or "
-                        f"{max_rotation_deg:g} deg from the initial pose)")
-    # Depth along the beam of a single view: its 1-sigma from the calibrated covariance (target centre).
+        problems.append(f"the pose reached a bound of the search ({AT_BOUND_FRACTION * 100:g} % of "
+                        f"{s.max_translation_mm:g} mm or {s.max_rotation_deg:g} deg from the initial pose)")
+    # Depth along the beam of a single view: its 1-sigma from the (uncalibrated) covariance at the target centre.
     depth_std = None
     depth_ok = True
-    if cov_c is not None:
-        b = np.asarray(views[0].projector.beam_direction, dtype=float) if len(views) == 1 else None
-        if b is not None:
-            depth_std = float(np.sqrt(max(b @ cov_c[3:, 3:] @ b, 0.0)))
+    if cov_c is not None and len(views) == 1:
+        b = np.asarray(views[0].projector.beam_direction, dtype=float)
+        depth_std = float(np.sqrt(max(b @ cov_c[3:, 3:] @ b, 0.0)))
     if len(views) == 1:
         why = []
-        if depth_std is None or not depth_std <= depth_std_max_mm:
+        if depth_std is None or not depth_std <= s.depth_std_max_mm:
             why.append(f"depth std {depth_std if depth_std is not None else float('nan'):.2f} mm above "
-                       f"{depth_std_max_mm:g} mm")
+                       f"{s.depth_std_max_mm:g} mm")
         if depth is not None and depth.get("edge"):
-            why.append(f"the depth profile's minimum is at the edge of +-{depth_search_mm:g} mm")
+            why.append(f"the depth profile's minimum is at the edge of +-{s.depth_search_mm:g} mm")
+        q = quantisation(pb.crops[0])
+        if depth is not None:
+            depth["quantisation"] = q
+        if q["undithered"]:
+            why.append(f"the X-ray is quantised ({q['levels']} grey levels, pixel noise {q['noise']:.2g} below one "
+                       f"level, {q['step']:.2g}): that error is not in the covariance's noise model, so its depth std "
+                       "is no bound (use a 16-bit or float image, or a second view)")
         depth_ok = not why
         depth_msg = "; depth along the beam unreliable: " + ", ".join(why) if why else ""
     else:
@@ -557,29 +799,7 @@ def register_once(
     msg = ("converged: NCC " + ", ".join(f"{v:.3f}" for v in ncc_views)) if converged else \
         "did not converge: " + "; ".join(problems)
     msg += depth_msg
-    c_init = to_tracker(init, centre_ct[None])[0]
-    return Result(
-        tracker_from_ct=pose,
-        similarity=sim,
-        metric=metric.name,
-        ncc=ncc_views,
-        converged=converged,
-        message=msg,
-        iterations=iterations,
-        time_s=time.perf_counter() - t0,
-        trace=trace,
-        covariance=cov_o,
-        covariance_centre=cov_c,
-        centre_tracker=final_stage.centre,
-        initial_tracker_from_ct=init,
-        offset_from_initial=offset_params(pose, init, c_init),
-        levels=levels_info,
-        low_similarity=bool(low_sim or bool(low)),
-        covariance_factor=cov_factor,
-        depth_std_mm=depth_std,
-        depth_reliable=depth_ok,
-        depth_search=depth,
-    )
+    return _Verdict(converged, msg, bool(low_sim or bool(low)), depth_std, depth_ok)
 
 
 def _parabola(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
@@ -601,7 +821,7 @@ def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma
     info: offset_mm (applied), profile (offsets, costs), curvature (d2 cost / d depth^2, 1/mm^2), n_residuals,
     residual_variance, and the residual images' autocorrelation factor (see :func:`autocorrelation_factor`)."""
     sv = [view_level(cv, lvl) for cv, lvl in zip(crops, vls, strict=True)]
-    centre_tr = pose[:3, :3] @ centre_ct + pose[:3, 3]
+    centre_tr = apply(pose, centre_ct[None])[0]
     px = min(v.projector.pixel_spacing_mm[0] / v.projector.magnification_at(centre_tr[None])[0] for v in sv)
     vol_level = int(np.clip(np.floor(np.log2(max(px / dv.spacing.min(), 1.0))), 0, MAX_LEVEL))
     st = _Stage(sv, dv, vol_level, metric, pose, centre_tr, radius)

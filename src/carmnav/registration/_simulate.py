@@ -1,4 +1,8 @@
-"""Test and benchmark scenes: C-arm views of a target, and simulated exposures of them (no inverse crime)."""
+"""Test and benchmark scenes: C-arm views of a target, and simulated exposures of them.
+
+The exposures start from exact (Siddon) line integrals; registration renders ``method="fast"``, the same line
+integrals summed in column runs, so a simulated exposure differs from a DRR by noise, scatter and resolution only,
+not by the forward model (this is not an independent-model test)."""
 
 from __future__ import annotations
 

@@ -15,7 +15,7 @@ import numpy as np
 from carmnav.errors import GeometryError, InputError
 from carmnav.geometry import Projector
 
-__all__ = ["View", "as_views", "crop_view", "block_mean"]
+__all__ = ["View", "as_views", "crop_view", "block_mean", "quantisation"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,3 +129,21 @@ def view_level(view: View, level: int) -> View:
     img = block_mean(view.image, f)
     mask = block_mean(view.mask.astype(np.float64), f) > 0.999
     return View(img, view.projector.downsampled(f), mask)
+
+
+def quantisation(view: View) -> dict:
+    """How coarsely ``view``'s image is quantised against its pixel noise, over its mask.
+
+    levels : number of distinct values; step : the median gap between neighbouring distinct values (one grey
+    level); noise : the pixel noise std, 1.4826 * MAD of the row-wise second difference / sqrt(6) (robust to edges;
+    exact for white noise); undithered : ``noise < step``: the noise does not dither the quantisation, so the
+    quantisation error is a deterministic, image-correlated error (an 8-bit PNG of a noise-free DRR), which no
+    noise model of the residual describes."""
+    x = np.asarray(view.image, dtype=np.float64)
+    m = np.asarray(view.mask, dtype=bool)
+    u = np.unique(x[m])
+    step = float(np.median(np.diff(u))) if len(u) > 1 else 0.0
+    ok = m[:, 2:] & m[:, 1:-1] & m[:, :-2]
+    d2 = (x[:, 2:] - 2.0 * x[:, 1:-1] + x[:, :-2])[ok]
+    noise = float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0)) if d2.size else 0.0
+    return {"levels": int(len(u)), "step": step, "noise": noise, "undithered": bool(noise < step)}
