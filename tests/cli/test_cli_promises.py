@@ -50,7 +50,9 @@ def test_version_prints_the_installed_package_version():
     ["drr", "ph/ct.nii.gz", "--source-pose", "0,-600,0,90,0,90", "--size", "8", "--out", "afile/drr.png"],
     ["plan", "ph/ct.nii.gz", "--roi", "vertebrae_L3", "--size", "32", "--spacing-mm", "8", "--out", "afile/plan.json"],
     ["fk", "--q", "0,0,0,225,0,100,0,0", "--out", "afile/fk.json"],
-], ids=["demo", "phantom", "drr", "plan", "fk"])
+    # refused before the CT or the X-rays are read (so before the slow registration, not after it)
+    ["register", "ph/ct.nii.gz", "no_such_xray.json", "--out", "afile/reg.json"],
+], ids=["demo", "phantom", "drr", "plan", "fk", "register"])
 def test_out_below_an_existing_file_is_one_line_exit_2(ph_dir, args):
     line = _one_error_line(_run_cli(*args, cwd=ph_dir), "afile", "existing file")
     assert "Traceback" not in line

@@ -91,7 +91,8 @@ def test_other_formats(ct_dir, tmp_path, suffix):
             lo, hi = __import__("json").loads((tmp_path / "c.json").read_text())["png_window"]
             # windowed on the body (the rays with a positive line integral): values outside saturate
             np.testing.assert_allclose([lo, hi], np.percentile(ref[ref > 0], [0.5, 99.5]), rtol=1e-4)
-            np.testing.assert_allclose(lo + xr.image / 255 * (hi - lo), np.clip(ref, lo, hi), atol=(hi - lo) / 255)
+            # read_xray maps the levels back to values
+            np.testing.assert_allclose(xr.image, np.clip(ref, lo, hi), atol=(hi - lo) / 255)
         else:
             np.testing.assert_allclose(xr.image, ref, rtol=1e-6)
 

@@ -133,7 +133,7 @@ def test_one_xray_writer_cli_and_library_agree(tmp_path, suffix):
     np.testing.assert_array_equal(xa.image, xb.image)
     if suffix == ".png":  # 8-bit levels; the sidecar's png_window maps them back
         lo, hi = read_json(side_a)["png_window"]
-        np.testing.assert_allclose(lo + xa.image / 255 * (hi - lo), np.clip(img, lo, hi), atol=(hi - lo) / 255)
+        np.testing.assert_allclose(xa.image, np.clip(img, lo, hi), atol=(hi - lo) / 255)
     else:  # DICOM stores 16 bits with the rescale back to the values
         np.testing.assert_allclose(xa.image, img, atol=3.0 / 65535 * 1.01 if suffix == ".dcm" else 0)
     assert xa.projector.sdd_mm == 900.0 and xa.projector.pixel_spacing_mm == (0.5, 0.4)

@@ -77,7 +77,7 @@ def test_prepared_volume_is_reused_and_rejects_re_preparation(phantom, view):
     a = render(vol, np.eye(4), view)
     b = render(vol, np.eye(4), view)
     np.testing.assert_array_equal(a, b)
-    assert any(k[0] == "drr.prepare" for k in vol._cache if isinstance(k, tuple))
+    assert any(k[0] == "drr.prepare" for k in vol.cache_keys() if isinstance(k, tuple))
     pv = prepare(vol)
     with pytest.raises(InputError, match="prepare"):
         render(pv, np.eye(4), view, hu_threshold=0.0)

@@ -85,9 +85,12 @@ def _check_ik_output(path, data):
 
 def _check_plan(path, data):
     from carmnav.geometry import Projector, SourcePose, transform_from_source_pose
-    from carmnav.io import parse_matrix, read_json
+    from carmnav.io import parse_matrix
+    from carmnav.planning import read_plan
 
-    read_json(path, "plan")
+    plan = read_plan(path)
+    assert plan["cone"] in ("rectangular", "circular") and plan["inputs"]["cone"] == plan["cone"]
+    assert {"method", "near_mm", "far_mm", "margin_mm", "hands"} <= set(plan["inputs"])
     sp = data["source_pose"]
     pose = SourcePose(sp["x_mm"], sp["y_mm"], sp["z_mm"],
                       *np.radians([sp["alpha_deg"], sp["beta_deg"], sp["gamma_deg"]]), roll=np.radians(sp["roll_deg"]))

@@ -141,7 +141,8 @@ def test_xray_round_trip(tmp_path, image_name):
         lo, hi = read_json(path)["png_window"]
         np.testing.assert_allclose(lo, np.percentile(img, 0.5), rtol=1e-6)
         np.testing.assert_allclose(hi, np.percentile(img, 99.5), rtol=1e-6)
-        np.testing.assert_allclose(xr.image / 255 * (hi - lo) + lo, np.clip(img, lo, hi), atol=(hi - lo) / 510 + 1e-6)
+        # read_xray maps the levels back to values with the window
+        np.testing.assert_allclose(xr.image, np.clip(img, lo, hi), atol=(hi - lo) / 510 + 1e-6)
     else:
         np.testing.assert_array_equal(xr.image, img)
     p = xr.projector
@@ -238,3 +239,27 @@ def test_dicom_image_applies_rescale(tmp_path):
     write_dicom(tmp_path / "x.dcm", img, Projector(1000.0, (12, 10), (1.0, 1.0)))
     back = read_image(tmp_path / "x.dcm")
     assert np.allclose(back, img, atol=6.5 / 65535 * 1.01)
+
+
+def test_png_xray_reads_back_in_the_units_of_its_window(tmp_path):
+    """A PNG X-ray written with a body window reads back as values (lo + level / 255 (hi - lo)), not raw levels:
+    inside the window within one grey step of the written float image, outside it saturated at the window."""
+    from carmnav.geometry import Projector
+    from carmnav.io import read_xray, write_xray
+
+    rng = np.random.default_rng(5)
+    img = rng.uniform(0.5, 4.0, (24, 32)).astype(np.float32)
+    img[0, 0] = 40.0  # a metal bead, outside the window
+    proj = Projector(1000.0, (24, 32), (1.0, 1.0))
+    js = write_xray(tmp_path / "x.json", img, proj, image_name="x.png", body=img > 0)
+    xr = read_xray(js)
+    lo, hi = json.loads(js.read_text())["png_window"]
+    inside = (img >= lo) & (img <= hi)
+    assert np.max(np.abs(xr.image[inside] - img[inside])) <= (hi - lo) / 255 * 0.5 + 1e-6
+    assert xr.image[0, 0] == np.float32(hi)
+    # a malformed window is a clear format error
+    data = json.loads(js.read_text())
+    data["png_window"] = [3.0, 1.0]
+    js.write_text(json.dumps(data))
+    with pytest.raises(FormatError, match="png_window"):
+        read_xray(js)

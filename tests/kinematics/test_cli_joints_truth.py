@@ -62,12 +62,10 @@ def test_fk_out_under_an_existing_file_is_one_line_exit_2(capsys, tmp_path):
 
 
 def test_one_representation_of_the_joint_vector(capsys):
-    import carmnav.io._joints as io_joints
     import carmnav.kinematics._joint_files as files
     import carmnav.kinematics._profile as profile
 
-    assert io_joints.KEYS is JOINT_KEYS and files.KEYS is JOINT_KEYS and profile.JOINT_KEYS is JOINT_KEYS
-    assert io_joints.joints_to_dict is joints_to_dict
+    assert files.KEYS is JOINT_KEYS and profile.JOINT_KEYS is JOINT_KEYS
     dev = load_device("generic-isocentric")
     q = random_configuration(dev, 7)
     user = joints_to_user(q)

@@ -189,4 +189,10 @@ def register(app: typer.Typer) -> None:
 
             proj = proj.downsampled(factor) if factor > 1 else proj
             image = np.where(field_mask(proj, cone), render(vol, t_ct, proj), 0.0)
-            write_image(preview, image if preview.suffix.lower() != ".png" else 1 - np.exp(-image))
+            if preview.suffix.lower() == ".png":
+                from carmnav.io import png_window
+
+                shown = 1 - np.exp(-image)
+                write_image(preview, shown, window=png_window(shown, image > 0))  # windowed on the body
+            else:
+                write_image(preview, image)

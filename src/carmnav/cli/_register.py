@@ -51,7 +51,7 @@ def register(app: typer.Typer) -> None:
         """Register a CT to X-rays (intensity-based 2D/3D); write tracker_from_ct and overlay PNGs."""
         from carmnav.ct import load_labels, load_volume, roi
         from carmnav.errors import InputError
-        from carmnav.io import read_xray, write_transform
+        from carmnav.io import ensure_folder, read_xray, write_transform
         from carmnav.registration import prepared_volume, write_overlay
         from carmnav.registration import register as run_registration
 
@@ -59,6 +59,7 @@ def register(app: typer.Typer) -> None:
             raise InputError("--roi needs --labels (the label map the name refers to)")
         if only and roi_name is None:
             raise InputError("--only needs --roi (which structure to keep)")
+        ensure_folder(out.parent, "output folder", create=False)  # before the slow part, not after it
         initial = _read_initial(init) if init is not None else None
         volume = load_volume(ct)
         xr = [read_xray(p) for p in xrays]

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from carmnav.demo._context import DemoContext
-from carmnav.io import atomic_write, write_json
+from carmnav.io import atomic_write, ensure_folder, write_json
 from carmnav.report import Report, Section
 
 __all__ = ["DEMO_STAGES", "run_demo", "warm_up"]
@@ -52,7 +52,7 @@ def run_demo(out_dir, seed: int = 0, quick: bool = False, progress: bool = True)
     The compiled kernels are warmed up first (:func:`warm_up`, timed separately), so each stage's ``time_s`` is
     its warm run time."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    ensure_folder(out, "demo output folder")
     ctx = DemoContext(out, seed=seed, quick=quick)
     report = Report("carmnav demo: the pipeline on the synthetic spine phantom")
     results: dict = {"seed": seed, "quick": quick, "warm_up_s": None, "stages": {}}

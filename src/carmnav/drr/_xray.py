@@ -3,8 +3,10 @@
 ``I_primary = i0 * exp(-line_integral)``; scatter adds ``scatter_fraction`` times a Gaussian blur (sigma in
 detector mm) of the primary; noise draws each pixel from Poisson(I). The log image is ``-log(I / I_flat)`` with
 ``I_flat = i0 * (1 + scatter_fraction)`` (the reading without an object), so without noise and scatter it equals
-the line integral. By default the line integrals come from the exact (Siddon) path, so that registration tests
-on simulated X-rays do not commit the inverse crime of matching the fast kernel against itself.
+the line integral. By default the line integrals come from the exact (Siddon) path. That is the same exact
+radiological path as the default "fast" renderer registration uses (they agree to float rounding), so X-rays
+simulated here share their line integrals with the model: a registration test on them does not test a
+forward-model mismatch (issue 10 adds a physical model that does).
 """
 
 from __future__ import annotations

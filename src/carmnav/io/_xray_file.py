@@ -190,10 +190,27 @@ def read_xray(path) -> XRay:
                           f"size_px {list(projector.size_px)}; make them agree")
     if not np.all(np.isfinite(image)):
         raise FormatError(f"{path}: the image has {int(np.sum(~np.isfinite(image)))} NaN or infinite pixels")
+    if "png_window" in data and Path(data["image"]).suffix.lower() == ".png":
+        image = _levels_to_values(image, data["png_window"], path)
     values = data.get("values", "line_integral")
     if values not in ("line_integral", "intensity"):
         raise FormatError(f"{path}: \"values\" must be 'line_integral' or 'intensity', got {values!r}")
     return XRay(image, projector, values)
+
+
+def _levels_to_values(levels: np.ndarray, window, path) -> np.ndarray:
+    """The values an 8-bit PNG's levels stand for: level 0 is ``window[0]``, level 255 ``window[1]`` (the sidecar's
+    ``png_window``, written by :func:`write_xray`); pixels the window clipped stay at its ends."""
+    try:
+        lo, hi = (float(v) for v in window)
+    except (TypeError, ValueError):
+        raise FormatError(f"{path}: \"png_window\" must be two numbers [lo, hi], got {window!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+        raise FormatError(f"{path}: \"png_window\" must be two finite numbers with lo < hi, got {window!r}")
+    if levels.max(initial=0) > 255:
+        raise FormatError(f"{path}: \"png_window\" is for 8-bit PNGs, but the image has levels up to "
+                          f"{levels.max()}; remove png_window or write an 8-bit PNG")
+    return (lo + levels.astype(np.float64) * ((hi - lo) / 255.0)).astype(np.float32)
 
 
 def write_xray(json_path, image: np.ndarray, projector: Projector, values: str = "line_integral",

@@ -1,6 +1,6 @@
 """Joint configuration and IK target files (docs/cli.md, docs/conventions.md). The joint names, keys and units
 are those of :mod:`carmnav.kinematics._profile` (the one representation of the joint vector); this module only
-reads and writes them. ``carmnav.io._joints`` re-exports it.
+reads and writes them.
 
 Joint configuration: ``{"version": 1, "device": "arcadis-varic", "joints": {"base_x_mm": 0, ...,
 "orbital_deg": 0}}``. IK target (base frame unless "frame" says otherwise; only "base" is accepted here):

@@ -48,7 +48,7 @@ def attach_joints(plan, request) -> None:
     """Fill ``plan.joints_fixed_base`` / ``plan.joints_mobile_base`` (IK output dicts) when a device is given."""
     if request.device is None:
         return
-    from carmnav.io._joints import ik_result_to_dict
+    from carmnav.kinematics import ik_result_to_dict
 
     plan.tracker_from_base = np.asarray(request.tracker_from_base, dtype=float)
     for base in ("fixed", "mobile"):
