@@ -96,5 +96,27 @@ def test_plan_cli_end_to_end(tmp_path):
     assert np.allclose(read_transform(tmp_path / "tct.json"), room.tracker_from_ct)
     for f in ("plan.png", "drr.png"):
         assert (tmp_path / f).stat().st_size > 1000
+    # --current takes a joint file or 8 numbers (mm, deg), as ik --current does; both give the same plan
+    from carmnav.kinematics import JOINT_KEYS, joints_to_user, load_device, write_joints
+
+    dev = load_device("arcadis-varic")
+    q_now = dev.home.copy()
+    q_now[3] += 20.0  # lift, mm
+    q_now[7] += np.radians(5.0)  # orbital
+    write_joints(tmp_path / "now.json", q_now, dev.name)
+    numbers = ",".join(repr(v) for v in joints_to_user(q_now).tolist())
+    by_file = args + ["--current", str(tmp_path / "now.json")]
+    by_numbers = args + ["--current", numbers]
+    by_file[by_file.index("--out") + 1] = str(tmp_path / "p_file.json")
+    by_numbers[by_numbers.index("--out") + 1] = str(tmp_path / "p_num.json")
+    for a in (by_file, by_numbers):
+        r = runner.invoke(app, a)
+        assert r.exit_code == 0, r.output
+    pf, pn = read_json(tmp_path / "p_file.json"), read_json(tmp_path / "p_num.json")
+    assert pf["joints_mobile_base"] == pn["joints_mobile_base"]
+    moves = pf["joints_mobile_base"]["moves"]
+    assert "lift_mm" in {m["joint"] for m in moves}  # the planned pose needs another lift than the current one
+    for m in moves:  # every move starts from the given configuration
+        assert np.isclose(m["from"], joints_to_user(q_now)[JOINT_KEYS.index(m["joint"])])
     bad = runner.invoke(app, args[:3] + ["--roi", "vertebrae_L9", "--out", str(tmp_path / "p2.json")])
     assert bad.exit_code != 0 and not (tmp_path / "p2.json").exists()

@@ -24,9 +24,10 @@ def test_cli_register_end_to_end(scene, tmp_path):
     offset = np.r_[np.deg2rad([1.5, -2.0, 2.0]), 5.0, -3.0, 4.0]
     paths, xr = _write_inputs(scene, tmp_path, offset)
     out = tmp_path / "result.json"
+    # no --labels: the label map beside the CT is the default, as in plan, drr and info
+    assert paths["labels"] == paths["ct"].parent / "labels.nii.gz"
     res = runner.invoke(app, ["register", str(paths["ct"]), *xr, "--init", str(tmp_path / "init.json"),
-                              "--out", str(out), "--labels", str(paths["labels"]), "--roi", "vertebrae_L3",
-                              "--metric", "gc"])
+                              "--out", str(out), "--roi", "vertebrae_L3", "--metric", "gc"])
     assert res.exit_code == 0, res.output
     t = read_transform(out, expect_from="ct", expect_to="tracker")
     assert mtre(t, scene.truth, scene.target_ct) < 0.5
@@ -80,3 +81,17 @@ def test_cli_register_unreliable_depth_exits_nonzero(scene, tmp_path):
     assert res.exit_code == 1, res.output
     assert "depth" in res.output and "second X-ray" in res.output
     assert json.loads(out.read_text())["depth_reliable"] is False
+
+
+def test_cli_register_roi_without_a_label_map_is_one_line_exit_2(scene, tmp_path, capsys):
+    import pytest
+
+    from carmnav.cli._main import main
+
+    paths, xr = _write_inputs(scene, tmp_path, np.zeros(6))
+    paths["labels"].unlink()
+    with pytest.raises(SystemExit) as e:
+        main(["register", str(paths["ct"]), xr[0], "--roi", "vertebrae_L3", "--out", str(tmp_path / "r.json")])
+    assert e.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "label map not found" in lines[0] and "--labels" in lines[0]

@@ -9,27 +9,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from carmnav.errors import FormatError, InputError
-
-
-def _parse_q(text: str, device):
-    """A joint configuration file, or 8 comma-separated numbers (mm and deg, in joint order)."""
-    from carmnav.kinematics import joints_from_user, read_joints
-
-    p = Path(text)
-    if p.suffix == ".json" or p.exists():
-        q, name = read_joints(p, default=device.home)
-        if name is not None and name != device.name:
-            raise FormatError(f"{p}: joint configuration is for device {name!r}, not {device.name!r}")
-        return q
-    try:
-        vals = [float(v) for v in text.replace(" ", ",").split(",") if v]
-    except ValueError:
-        raise InputError(f"--q must be a joint-configuration JSON file or 8 numbers (mm, deg), got {text!r}") from None
-    if len(vals) != 8:
-        raise InputError(f"--q needs 8 numbers (base_x_mm, base_y_mm, base_yaw_deg, lift_mm, swivel_deg, "
-                         f"horizontal_mm, angular_deg, orbital_deg), got {len(vals)}")
-    return joints_from_user(vals)
+from carmnav.errors import InputError
 
 
 def _warn_limits(dev, q) -> None:
@@ -61,10 +41,10 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(None, help="Write the JSON here (default: stdout)."),
     ) -> None:
         """Forward kinematics: base_from_source and every link frame, as JSON."""
-        from carmnav.kinematics import joints_to_dict, load_device
+        from carmnav.kinematics import joints_to_dict, load_device, parse_joints
 
         dev = load_device(device)
-        qv = _parse_q(q, dev)
+        qv = parse_joints(q, dev, "--q")
         if not np.all(np.isfinite(qv)):
             raise InputError("joint configuration contains NaN or infinite values")
         inside = bool(dev.within_limits(qv))
@@ -84,11 +64,11 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(None, help="Write the JSON here (default: stdout)."),
     ) -> None:
         """Inverse kinematics: joints for a beam or pose target, all branches, residuals and moves (base first)."""
-        from carmnav.kinematics import ik_beam, ik_pose, ik_result_to_dict, load_device, read_ik_target
+        from carmnav.kinematics import ik_beam, ik_pose, ik_result_to_dict, load_device, parse_joints, read_ik_target
 
         dev = load_device(device)
         tgt = read_ik_target(target)
-        cur = None if current is None else _parse_q(current, dev)
+        cur = None if current is None else parse_joints(current, dev, "--current")
         if tgt.six_dof:
             res = ik_pose(dev, tgt.base_from_source, base=base, current=cur, method=method)
         else:

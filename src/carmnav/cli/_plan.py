@@ -91,7 +91,8 @@ def register(app: typer.Typer) -> None:
         device: str = typer.Option(None, help="Device profile name or TOML path, e.g. arcadis-varic."),
         tracker_from_base: Path = typer.Option(None, "--tracker-from-base", help="Transform file base -> "
                                                "tracker: where the C-arm's base frame 0 stands (with --device)."),
-        current: Path = typer.Option(None, help="Joint configuration file: the C-arm's joints now."),
+        current: str = typer.Option(None, help="The C-arm's joints now: a joint configuration file or 8 numbers "
+                                    "(mm, deg), as ik --current; default home."),
         reach: str = typer.Option("mobile", help="mobile, fixed or none: which kinematics must reach the pose."),
         surface: Path = typer.Option(None, help="Patient surface mesh (PLY), e.g. the appearance model's mesh.ply."),
         surface_frame: str = typer.Option("tracker", help="Frame of --surface: tracker or ct."),
@@ -126,14 +127,14 @@ def register(app: typer.Typer) -> None:
         t_ct = read_transform(tracker_from_ct, "ct", "tracker") if tracker_from_ct else np.eye(4)
         dev = q_now = t_base = None
         if device:
-            from carmnav.kinematics import load_device, read_joints
+            from carmnav.kinematics import load_device, parse_joints
 
             dev = load_device(device)
             projector = dev.projector(np.eye(4))
             if tracker_from_base is None:
                 raise InputError("--device needs --tracker-from-base (where the C-arm base stands, base -> tracker)")
             t_base = read_transform(tracker_from_base, "base", "tracker")
-            q_now = read_joints(current, default=dev.home)[0] if current else dev.home
+            q_now = parse_joints(current, dev, "--current") if current else dev.home
         else:
             projector = Projector(sdd_mm, rows_cols, (spacing_mm, spacing_mm))
         view_kw = {"angle_deg": angle_deg}

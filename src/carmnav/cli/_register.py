@@ -38,9 +38,10 @@ def register(app: typer.Typer) -> None:
         init: Path = typer.Option(None, "--init", help="Initial tracker_from_ct transform file (default identity)."),
         out: Path = typer.Option(Path("registration.json"), "--out", help="Result file (a transform file with "
                                  "registration details); overlay PNGs are written beside it."),
-        labels: Path = typer.Option(None, "--labels", help="Label map (NIfTI) for --roi / --only."),
+        labels: Path = typer.Option(None, "--labels", help="Label map for --roi / --only (default: labels.nii.gz "
+                                    "beside the CT)."),
         roi_name: str = typer.Option(None, "--roi", help="Target label (e.g. vertebrae_L1): rotation centre and "
-                                     "detector crop. Needs --labels."),
+                                     "detector crop. Needs the label map (--labels)."),
         only: bool = typer.Option(False, "--only", help="Render only the --roi structure (register one vertebra)."),
         metric: str = typer.Option("gc", help="Similarity: ncc, gc, patch_ncc, multiscale_ncc or mi."),
         fine_px: int = typer.Option(128, "--fine-px", help="Long side of the finest pyramid image, pixels."),
@@ -56,7 +57,10 @@ def register(app: typer.Typer) -> None:
         from carmnav.registration import register as run_registration
 
         if roi_name is not None and labels is None:
-            raise InputError("--roi needs --labels (the label map the name refers to)")
+            labels = ct.parent / "labels.nii.gz"  # as plan, drr and info do
+            if not labels.exists():
+                raise InputError(f"{labels}: label map not found for --roi; give --labels (the label map the name "
+                                 "refers to)")
         if only and roi_name is None:
             raise InputError("--only needs --roi (which structure to keep)")
         ensure_folder(out.parent, "output folder", create=False)  # before the slow part, not after it

@@ -14,12 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from carmnav.errors import FormatError
+from carmnav.errors import FormatError, InputError
 from carmnav.io._json import read_json, write_json
 from carmnav.kinematics._profile import JOINT_KEYS, JOINT_NAMES, joints_from_user, joints_to_user
 
 __all__ = ["IKTarget", "joints_from_dict", "joints_to_dict", "read_joints", "write_joints", "read_ik_target",
-           "ik_result_to_dict"]
+           "ik_result_to_dict", "parse_joints"]
 
 KEYS = JOINT_KEYS  # the name this module used to define; kept for callers
 
@@ -63,6 +63,30 @@ def read_joints(path, default=None) -> tuple[np.ndarray, str | None]:
     if "joints" not in data:
         raise FormatError(f"{path}: a joint configuration needs a \"joints\" object")
     return joints_from_dict(data["joints"], str(path), default), data.get("device")
+
+
+def parse_joints(text: str, device, option: str = "--q") -> np.ndarray:
+    """q (8,) in mm / rad from what a user typed for a joint configuration: a joint-configuration JSON file, or
+    8 comma-separated numbers in joint order (mm and deg). ``device`` gives the default for joints a file leaves
+    out and must be the device the file names. ``option`` names the command-line option in error messages. The
+    one parser of every command that takes a joint configuration (``fk --q``, ``ik --current``,
+    ``plan --current``)."""
+    from pathlib import Path
+
+    p = Path(text)
+    if p.suffix == ".json" or p.exists():
+        q, name = read_joints(p, default=device.home)
+        if name is not None and name != device.name:
+            raise FormatError(f"{p}: joint configuration is for device {name!r}, not {device.name!r}")
+        return q
+    try:
+        vals = [float(v) for v in text.replace(" ", ",").split(",") if v]
+    except ValueError:
+        raise InputError(f"{option} must be a joint-configuration JSON file or 8 numbers (mm, deg), "
+                         f"got {text!r}") from None
+    if len(vals) != 8:
+        raise InputError(f"{option} needs 8 numbers ({', '.join(JOINT_KEYS)}), got {len(vals)}")
+    return joints_from_user(vals)
 
 
 def write_joints(path, q, device: str, **extra):
