@@ -61,8 +61,10 @@ def source_depth_in_volume_mm(volume, p_ct) -> float | None:
     nearest face; None when it is outside."""
     import numpy as np
 
-    voxel_from_ct = np.linalg.inv(volume.ct_from_voxel)
-    ijk = voxel_from_ct[:3, :3] @ np.asarray(p_ct, dtype=float) + voxel_from_ct[:3, 3]
+    from carmnav.geometry import apply
+
+    voxel_from_ct = np.linalg.inv(volume.ct_from_voxel)  # an affine with anisotropic spacing: a general inverse
+    ijk = apply(voxel_from_ct, p_ct)
     n = np.array(volume.shape, dtype=float)
     to_face = np.minimum(ijk + 0.5, n - 0.5 - ijk)  # voxels to the nearer face of each axis
     if np.any(to_face < 0):

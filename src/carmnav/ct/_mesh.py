@@ -24,7 +24,9 @@ class Mesh:
 
     def transformed(self, a_from_frame: np.ndarray, frame: str) -> Mesh:
         """The mesh in frame ``frame``; a mirroring transform (det < 0) reverses the faces to keep them outward."""
-        v = self.vertices @ a_from_frame[:3, :3].T + a_from_frame[:3, 3]
+        from carmnav.geometry import apply  # here, so that importing carmnav.ct does not load scipy
+
+        v = apply(a_from_frame, self.vertices)
         faces = self.faces[:, ::-1] if np.linalg.det(a_from_frame[:3, :3]) < 0 else self.faces
         return Mesh(v, faces, self.colors, frame)
 
@@ -32,13 +34,15 @@ class Mesh:
 def _marching(values: np.ndarray, level: float, ct_from_voxel: np.ndarray, step: int) -> Mesh:
     from skimage.measure import marching_cubes
 
+    from carmnav.geometry import apply
+
     if not (values.min() < level < values.max()):
         raise InputError(f"isosurface level {level} is outside the volume's value range "
                          f"[{values.min():.1f}, {values.max():.1f}]")
     padded = np.pad(values, 1, mode="constant", constant_values=values.min())
     verts, faces, _, _ = marching_cubes(padded, level=level, step_size=step, allow_degenerate=False)
     verts -= 1.0
-    v = verts @ ct_from_voxel[:3, :3].T + ct_from_voxel[:3, 3]
+    v = apply(ct_from_voxel, verts)
     # scikit-image winds the triangles clockwise seen from the low-value (outer) side, i.e. its right-hand-rule
     # normals point into the object in index space. Reverse them for outward normals, unless the affine is
     # left-handed (LAS, ...), which mirrors the winding once more.

@@ -44,8 +44,9 @@ def roi(label_map: LabelMap, name: str | int) -> ROI:
         present = sorted(label_map.present())
         raise LabelError(f"label id {label_id} is neither named in the table nor present in this label map; "
                          f"ids present: {present[:20]}{' ...' if len(present) > 20 else ''}")
-    a = label_map.ct_from_voxel
-    p = ijk.astype(float) @ a[:3, :3].T + a[:3, 3]
+    from carmnav.geometry import apply  # here, so that importing carmnav.ct does not load scipy
+
+    p = apply(label_map.ct_from_voxel, ijk.astype(float))
     centre = p.mean(axis=0)
     q = p - centre
     cov = q.T @ q / max(len(p) - 1, 1)
@@ -59,7 +60,7 @@ def roi(label_map: LabelMap, name: str | int) -> ROI:
             evecs[:, c] *= -1
     if np.linalg.det(evecs) < 0:
         evecs[:, 2] *= -1
-    voxel_mm3 = float(abs(np.linalg.det(a[:3, :3])))
+    voxel_mm3 = float(abs(np.linalg.det(label_map.ct_from_voxel[:3, :3])))
     return ROI(
         name=label_map.names.get(label_id, str(name)),
         centre_ct=centre,

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from carmnav.errors import GeometryError
-from carmnav.geometry._transforms import check_rigid, invert
+from carmnav.geometry._transforms import apply, check_rigid, invert
 
 __all__ = ["Projector", "MAX_DETECTOR_PIXELS"]
 
@@ -177,9 +177,7 @@ class Projector:
 
     def pixel_to_detector(self, uv) -> np.ndarray:
         """Tracker-frame points (N, 3), mm, on the detector for pixels (N, 2)."""
-        p_src = self.pixel_to_detector_source(uv)
-        t = self.tracker_from_source
-        return p_src @ t[:3, :3].T + t[:3, 3]
+        return apply(self.tracker_from_source, self.pixel_to_detector_source(uv))
 
     def rays(self, uv=None) -> tuple[np.ndarray, np.ndarray]:
         """Ray origin (3,) (the source, tracker frame) and unit directions (N, 3) through pixels ``uv``.
@@ -202,8 +200,7 @@ class Projector:
         x_min y_max)."""
         x0, x1, y0, y1 = self.detector_extent_mm
         c = np.array([[x0, y0, self.sdd_mm], [x1, y0, self.sdd_mm], [x1, y1, self.sdd_mm], [x0, y1, self.sdd_mm]])
-        t = self.tracker_from_source
-        return c @ t[:3, :3].T + t[:3, 3]
+        return apply(self.tracker_from_source, c)
 
     def magnification_at(self, p_tracker) -> np.ndarray:
         """Magnification sdd / depth of tracker points (N, 3)."""
