@@ -20,3 +20,16 @@ def chest():
     from carmnav.ct import load_volume
 
     return load_volume(CHEST)
+
+
+@pytest.fixture(scope="module")
+def ct_dir(tmp_path_factory, phantom):
+    """A folder with the phantom as the CLI reads it: ct.nii.gz, labels.nii.gz, labels.csv (one per test module,
+    so a module may change its files)."""
+    from carmnav.ct import save_labels, save_volume, write_label_table
+
+    d = tmp_path_factory.mktemp("drr_cli")
+    save_volume(phantom.volume, d / "ct.nii.gz")
+    save_labels(phantom.labels, d / "labels.nii.gz")
+    write_label_table(phantom.labels.names, d / "labels.csv")
+    return d

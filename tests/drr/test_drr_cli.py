@@ -11,22 +11,13 @@ import pytest
 from typer.testing import CliRunner
 
 from carmnav.cli import app
-from carmnav.ct import load_labels, load_volume, save_labels, save_volume, write_label_table
+from carmnav.ct import load_labels, load_volume
 from carmnav.drr import render
 from carmnav.geometry import SourcePose, from_euler, transform_from_source_pose
 from carmnav.io import read_xray, write_transform
 
 runner = CliRunner()
 POSE = "0,-400,0,90,0,90"  # source posterior, beam along +y (PA), in the CT frame
-
-
-@pytest.fixture(scope="module")
-def ct_dir(tmp_path_factory, phantom):
-    d = tmp_path_factory.mktemp("drr_cli")
-    save_volume(phantom.volume, d / "ct.nii.gz")
-    save_labels(phantom.labels, d / "labels.nii.gz")
-    write_label_table(phantom.labels.names, d / "labels.csv")
-    return d
 
 
 def _invoke(*args):

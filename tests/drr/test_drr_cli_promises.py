@@ -13,20 +13,11 @@ import pytest
 from typer.testing import CliRunner
 
 from carmnav.cli import app
-from carmnav.ct import Volume, save_labels, save_volume, write_label_table
+from carmnav.ct import Volume, save_volume
 from carmnav.geometry import Projector, from_euler, make_transform
 from carmnav.io import read_image, read_json, read_xray, write_xray
 
 runner = CliRunner()
-
-
-@pytest.fixture(scope="module")
-def ct_dir(tmp_path_factory, phantom):
-    d = tmp_path_factory.mktemp("drr_promises")
-    save_volume(phantom.volume, d / "ct.nii.gz")
-    save_labels(phantom.labels, d / "labels.nii.gz")
-    write_label_table(phantom.labels.names, d / "labels.csv")
-    return d
 
 
 def _drr_subprocess(*args):
