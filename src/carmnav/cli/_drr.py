@@ -111,7 +111,26 @@ def register(app: typer.Typer) -> None:
         scatter_fraction: float = typer.Option(0.0, "--scatter-fraction", help="Scatter as a fraction of the "
                                                "primary (--xray)."),
         scatter_sigma_mm: float = typer.Option(20.0, "--scatter-sigma-mm", help="Scatter blur on the detector."),
-        seed: int = typer.Option(0, help="Noise seed (--xray)."),
+        seed: int = typer.Option(0, help="Noise seed (--xray, --physics)."),
+        physics: bool = typer.Option(False, "--physics", help="Write a physical X-ray (carmnav.xray: materials, "
+                                     "spectrum, scatter, detector): the intensity at --out and -log(I / I_flat) "
+                                     "beside it as <stem>_log<suffix>; see docs/xray.md."),
+        kvp: float = typer.Option(80.0, "--kvp", help="Tube voltage, kV (--physics; 20-300)."),
+        filter_mm_al: float = typer.Option(3.0, "--filter-mm-al", help="Total aluminium filtration, mm (--physics)."),
+        filter_mm_cu: float = typer.Option(0.0, "--filter-mm-cu", help="Copper filtration, mm (--physics)."),
+        anode_angle_deg: float = typer.Option(12.0, "--anode-angle-deg", help="Anode angle, degrees (--physics)."),
+        mas: float = typer.Option(1.0, "--mas", help="Tube current-time product, mAs (--physics)."),
+        detector: str = typer.Option("csi", "--detector", help="csi (flat panel) or ii (image intensifier) "
+                                     "(--physics)."),
+        scatter: bool = typer.Option(True, "--scatter/--no-scatter", help="Convolution scatter model (--physics)."),
+        grid: bool = typer.Option(True, "--grid/--no-grid", help="Anti-scatter grid (--physics)."),
+        heel: bool = typer.Option(False, "--heel/--no-heel", help="Heel effect along the image columns "
+                                  "(--physics)."),
+        transition_hu: float = typer.Option(0.0, "--transition-hu", help="Soft material transition width, HU "
+                                            "(--physics; 0: DeepDRR's hard thresholds)."),
+        label_material: list[str] = typer.Option(None, "--label-material", help="LABEL=MATERIAL (repeatable; "
+                                                 "--physics): a labelled structure made of a material, e.g. "
+                                                 "vertebrae_L3=titanium."),
     ) -> None:
         """Render a DRR (line integrals of attenuation) or a simulated X-ray of CT from a source pose."""
         import numpy as np
@@ -129,6 +148,18 @@ def register(app: typer.Typer) -> None:
         if sidecar_path(out).resolve() == ct.resolve():
             raise InputError(f"--out {out}: its sidecar would overwrite the input {ct}")
         ensure_folder(out.parent, "folder of --out", create=False)  # before rendering, not after
+        if physics:
+            from carmnav.xray._output import log_path, parse_label_materials, physics_model
+
+            if xray or label or level:
+                raise InputError("--physics makes its own X-ray: leave out --xray, --label and --level "
+                                 "(use --label-material for a labelled material)")
+            if sidecar_path(log_path(out)).resolve() == ct.resolve():
+                raise InputError(f"--out {out}: the log image's sidecar would overwrite the input {ct}")
+            phys_materials = parse_label_materials(label_material)
+            phys_model = physics_model(kvp=kvp, filter_mm_al=filter_mm_al, filter_mm_cu=filter_mm_cu,
+                                       anode_angle_deg=anode_angle_deg, mas=mas, detector=detector, scatter=scatter,
+                                       grid=grid, heel=heel, noise=noise)
         if image_up is not None and roll_deg is not None:
             raise InputError("give --image-up or --roll-deg, not both (both set the image roll)")
         x, y, z, a, b, g = _floats(source_pose, 6, "--source-pose")
@@ -149,6 +180,22 @@ def register(app: typer.Typer) -> None:
         if depth is not None:
             typer.echo(f"carmnav: warning: the X-ray source is inside the CT volume, {depth:.1f} mm from its nearest "
                        "face; the CT behind the source is not imaged (move the source outside the volume)", err=True)
+        if physics:
+            from carmnav.xray._output import write_physics_xray
+
+            lab = None
+            if phys_materials:
+                lab = load_labels(labels if labels is not None else ct.parent / "labels.nii.gz")
+            extra = {"tracker_from_ct": t_ct, "method": method, "source_pose": pose.to_dict_deg()}
+            if image_up is not None:
+                extra["image_up"] = used
+            _, written = write_physics_xray(out, vol, t_ct, projector, phys_model, labels=lab,
+                                            label_materials=phys_materials, transition_hu=transition_hu,
+                                            seed=seed, **extra)
+            for image_path, side in written:
+                typer.echo(f"{image_path} ({rows}x{cols}, physics)")
+                typer.echo(str(side))
+            return
         mask = None
         if label:
             lab_path = labels if labels is not None else ct.parent / "labels.nii.gz"

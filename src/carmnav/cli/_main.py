@@ -14,9 +14,13 @@ COMMAND_MODULES = (
     "carmnav.cli._info",
     "carmnav.cli._phantom",
     "carmnav.cli._drr",
+    "carmnav.cli._xray",
     "carmnav.cli._register",
+    "carmnav.cli._reconstruct",
     "carmnav.cli._kinematics",
     "carmnav.cli._plan",
+    "carmnav.cli._guide",
+    "carmnav.cli._view",
     "carmnav.cli._demo",
 )
 

@@ -18,9 +18,13 @@ __all__ = ["DEMO_STAGES", "run_demo", "warm_up"]
 DEMO_STAGES = (
     "carmnav.demo._stage_phantom",
     "carmnav.demo._stage_drr",
+    "carmnav.demo._stage_xray",
+    "carmnav.demo._stage_appearance",
     "carmnav.demo._stage_registration",
     "carmnav.demo._stage_kinematics",
     "carmnav.demo._stage_planning",
+    "carmnav.demo._stage_guidance",
+    "carmnav.demo._stage_scene",
 )
 
 
@@ -30,7 +34,7 @@ def warm_up() -> float:
     from carmnav.ct import Volume
     from carmnav.drr import render
     from carmnav.geometry import Projector, make_transform
-    from carmnav.kinematics import ik_beam, load_device
+    from carmnav.kinematics import ik_beam, ik_pose, load_device
 
     t0 = time.perf_counter()
     tiny = Volume(np.zeros((6, 5, 4), np.float32), np.eye(4))
@@ -43,6 +47,7 @@ def warm_up() -> float:
     device.jacobian(device.home)
     for base in ("fixed", "mobile"):
         ik_beam(device, t[:3, 3], t[:3, 2], base=base, current=device.home)
+    ik_pose(device, t, base="fixed", current=device.home)  # the guidance stage reads joints by 6-DoF IK
     return time.perf_counter() - t0
 
 

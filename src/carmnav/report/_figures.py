@@ -6,16 +6,20 @@ import io
 
 import numpy as np
 
-__all__ = ["png_bytes", "phantom_overview", "image_panel"]
+__all__ = ["png_bytes", "phantom_overview", "image_panel", "pyplot"]
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no screen), for stages that draw report figures."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
     return plt
+
+
+_plt = pyplot  # the name the report's own figures use
 
 
 def png_bytes(fig) -> bytes:

@@ -1,0 +1,99 @@
+"""``carmnav view``: the virtual scene in the browser (viser on 127.0.0.1), or its picture (``--snapshot``)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+
+from carmnav.errors import InputError
+
+_SNAPSHOT_FORMATS = {".png": "png", ".svg": "svg", ".pdf": "pdf", ".jpg": "jpeg", ".jpeg": "jpeg"}
+# (a picture's suffix is never that of a session input: --snapshot cannot overwrite one)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def view(
+        demo: bool = typer.Option(False, "--demo", help="The demo room: the phantom, the Arcadis Varic, a hand."),
+        session: Path = typer.Option(None, "--session", help="A session folder (docs/scene.md lists its files)."),
+        port: int = typer.Option(8080, help="Port on 127.0.0.1 (a port in use: the error names the next free one)."),
+        plan: str = typer.Option(None, "--plan-view", help="Plan this view (ap, lateral, oblique) at start: the "
+                                                           "ghost C-arm."),
+        snapshot: Path = typer.Option(None, help="Write a picture of the scene (.png, .svg, .pdf, .jpg) and exit; "
+                                                 "no server."),
+        serve_s: float = typer.Option(0.0, "--serve-s", help="Stop the server after this many seconds (0: run "
+                                                             "until Ctrl-C)."),
+        seed: int = typer.Option(0, help="Phantom seed of --demo."),
+        tracker: str = typer.Option(None, help="'sim': a simulated tracker (carmnav.tracking) reads the C-arm, "
+                                               "which follows the sliders; shown as the green tracked C-arm."),
+    ) -> None:
+        """Show the scene: the C-arm posed by its joints, the X-ray cone, the CT's skin and bone, the ROI, the
+        hands, the table, the planned ghost; joint sliders, a DRR preview, ROI and view pickers, a Plan button."""
+        from carmnav.scene import SCENE_VIEWS
+
+        if demo == (session is not None):
+            raise InputError("give exactly one of --demo or --session DIR")
+        if plan is not None and plan not in SCENE_VIEWS:
+            raise InputError(f"--plan-view must be one of {', '.join(SCENE_VIEWS)}, got {plan!r}")
+        if tracker not in (None, "sim"):
+            raise InputError(f"--tracker must be 'sim' (the simulated tracker), got {tracker!r}")
+        if serve_s < 0:
+            raise InputError(f"--serve-s must be >= 0 seconds, got {serve_s}")
+        fmt = None
+        if snapshot is not None:
+            fmt = _SNAPSHOT_FORMATS.get(snapshot.suffix.lower())
+            if fmt is None:
+                raise InputError(f"{snapshot}: --snapshot must end in one of {', '.join(_SNAPSHOT_FORMATS)}")
+            from carmnav.io import ensure_folder
+
+            ensure_folder(snapshot.parent, "snapshot folder", create=False)
+        else:
+            from carmnav.scene._viser import next_free_port, port_is_free
+
+            if not 0 < port < 65536:
+                raise InputError(f"--port must be in 1..65535, got {port}")
+            if not port_is_free("127.0.0.1", port):  # before the slow part
+                nxt = next_free_port("127.0.0.1", port)
+                raise InputError(f"port {port} on 127.0.0.1 is in use" + (f"; try --port {nxt}" if nxt else ""))
+        if demo:
+            from carmnav.demo._stage_scene import demo_scene
+
+            if seed < 0:
+                raise InputError(f"--seed must be a non-negative integer, got {seed}")
+            model = demo_scene(seed=seed)
+        else:
+            from carmnav.scene import load_session
+
+            model = load_session(session)
+            for m in model.missing:
+                typer.echo(f"missing: {m}")
+        if plan is not None:
+            model.run_plan(plan)
+        if snapshot is not None:
+            from carmnav.io import atomic_write
+            from carmnav.scene import snapshot_figure
+
+            data = snapshot_figure(model, format=fmt)
+            atomic_write(snapshot, lambda p: p.write_bytes(data), suffix=snapshot.suffix)
+            typer.echo(f"snapshot: {snapshot}")
+            return
+        from carmnav.scene import serve
+
+        t0 = time.perf_counter()
+        server = serve(model, port=port)
+        if tracker == "sim":
+            from carmnav.tracking import SimulatedTracker
+
+            server.follow(SimulatedTracker(model.device, model.tracker_from_base, model.q, seed=seed), drive=True)
+        typer.echo(f"serving the scene at {server.url} (ready in {time.perf_counter() - t0:.1f} s; "
+                   + ("Ctrl-C to stop)" if serve_s == 0 else f"for {serve_s:g} s)"))
+        try:
+            deadline = time.monotonic() + serve_s if serve_s > 0 else None
+            while deadline is None or time.monotonic() < deadline:
+                time.sleep(0.2 if deadline is None else max(0.0, min(0.2, deadline - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.stop()

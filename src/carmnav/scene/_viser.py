@@ -1,0 +1,348 @@
+"""The viser front end: serves a :class:`carmnav.scene.SceneModel` on 127.0.0.1 with joint sliders, a DRR preview,
+ROI and view pickers, a Plan button (the ghost C-arm and the moves), draggable hands and warnings.
+
+viser works in metres; the model in mm: every position and vertex is scaled by 1e-3 here, and only here. All
+browser tabs share one server-side state (the GUI handles are server-wide), so every tab sees the same scene.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import socket
+import sys
+import threading
+import time
+
+import numpy as np
+
+from carmnav.errors import InputError
+from carmnav.kinematics import IS_ANGLE, JOINT_KEYS, JOINT_NAMES, joints_from_user, joints_to_user
+from carmnav.scene._model import COLORS, SCENE_VIEWS
+
+__all__ = ["SceneServer", "port_is_free", "next_free_port"]
+
+M_PER_MM = 1e-3
+PREVIEW_PX = 256  # the DRR panel's size; coarse previews are enlarged to it (nearest pixel)
+
+
+def port_is_free(host: str, port: int) -> bool:
+    """Whether a server can listen on (host, port) now (SO_REUSEADDR as asyncio's servers set it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def next_free_port(host: str, port: int, tries: int = 200) -> int | None:
+    """The first free port after ``port`` (None if the next ``tries`` are all taken)."""
+    for p in range(port + 1, min(port + 1 + tries, 65536)):
+        if port_is_free(host, p):
+            return p
+    return None
+
+
+def _wxyz(t: np.ndarray) -> np.ndarray:
+    from viser import transforms as vtf
+
+    return vtf.SO3.from_matrix(np.asarray(t)[:3, :3]).wxyz
+
+
+def _to_rgb(image: np.ndarray | None, size: int = PREVIEW_PX) -> np.ndarray:
+    """A line-integral image as uint8 RGB (size, size): 0 black, the image's maximum white (bone bright)."""
+    if image is None:
+        return np.zeros((size, size, 3), np.uint8)
+    img = np.asarray(image, dtype=float)
+    top = float(np.max(img)) if img.size else 0.0
+    g = np.clip(img / top, 0, 1) if top > 0 else np.zeros_like(img)
+    ry, rx = max(1, size // g.shape[0]), max(1, size // g.shape[1])
+    g = np.repeat(np.repeat(g, ry, axis=0), rx, axis=1)
+    return np.repeat((255 * g).astype(np.uint8)[..., None], 3, axis=2)
+
+
+class SceneServer:
+    """A running viser server showing ``model``.
+
+    port, host : where to listen (default 127.0.0.1); a port in use raises InputError naming the next free one.
+    coarse_factor, full_factor : preview downsampling while a joint moves and after it settles (``settle_s``).
+    Counters and timings for tests and the CLI: ``pose_updates``, ``preview_updates`` (coarse, full),
+    ``last_pose_s``, ``last_preview_s``, ``preview_s`` (the last of each level). ``url`` is the page's address.
+    ``stop()`` shuts it down.
+    """
+
+    def __init__(self, model, port: int = 8080, host: str = "127.0.0.1", coarse_factor: int = 16,
+                 full_factor: int = 4, settle_s: float = 0.3, verbose: bool = False):
+        import viser
+
+        if not 0 < int(port) < 65536:
+            raise InputError(f"port must be in 1..65535, got {port}")
+        if not port_is_free(host, port):
+            nxt = next_free_port(host, port)
+            hint = f"; try --port {nxt}" if nxt else ""
+            raise InputError(f"port {port} on {host} is in use{hint}")
+        self.model = model
+        self.coarse_factor, self.full_factor, self.settle_s = coarse_factor, full_factor, settle_s
+        self.lock = threading.RLock()
+        self.pose_updates = 0
+        self.preview_updates = {"coarse": 0, "full": 0}
+        self.last_pose_s = 0.0
+        self.last_preview_s = 0.0
+        self.preview_s = {"coarse": 0.0, "full": 0.0}
+        self.preview_image = None
+        self._timer: threading.Timer | None = None
+        with contextlib.redirect_stdout(sys.stdout if verbose else io.StringIO()):  # viser's banner
+            self.server = viser.ViserServer(host=host, port=int(port), verbose=verbose)
+        if self.server.get_port() != int(port):  # lost a race for the port: viser moved on by itself
+            got = self.server.get_port()
+            self.server.stop()
+            raise InputError(f"port {port} on {host} is in use; try --port {got}")
+        self.host, self.port = host, int(port)
+        self.url = f"http://{host}:{self.port}"
+        self._build_scene()
+        self._build_gui()
+        self.refresh(preview="full")
+
+    # --- scene ---------------------------------------------------------------------------------------------------
+    def _build_scene(self) -> None:
+        sc = self.server.scene
+        sc.set_up_direction("+z")
+        self.frames = {}
+        frames = self.model.frames()
+        names = set(frames) | {p.frame for p in self.model.parts.values()}  # ghost/tracked ones start hidden
+        for group in ("carm", "ghost", "tracked", "hand"):
+            sc.add_frame(f"/{group}", show_axes=False)
+        for name in sorted(names):
+            if name == "tracker":
+                continue
+            self.frames[name] = sc.add_frame(f"/{name}", show_axes=False, visible=name in frames)
+        self.meshes = {}
+        for part in self.model.parts.values():
+            node = part.name.rsplit("/", 1)[-1]
+            path = f"/{node}" if part.frame == "tracker" else f"/{part.frame}/{node}"
+            self.meshes[part.name] = sc.add_mesh_simple(
+                path, part.vertices_mm * M_PER_MM, part.faces, color=part.color,
+                opacity=None if part.opacity >= 1 else part.opacity, side="double" if part.opacity < 1 else "front",
+                cast_shadow=False, receive_shadow=False)  # shadows cost much in software WebGL; a room needs none
+        sc.add_grid("/floor", width=8.0, height=8.0, cell_size=0.5, plane="xy")
+        self.hand_controls = []
+        for i, h in enumerate(self.model.hands):
+            ctl = sc.add_transform_controls(f"/hand_control/{i}", scale=0.25, disable_rotations=True,
+                                            position=h.p0_mm * M_PER_MM)
+            ctl.on_update(lambda _e, i=i, ctl=ctl: self._hand_moved(i, ctl))
+            self.hand_controls.append(ctl)
+        centre = self.model.tracker_from_source()[:3, 3] * M_PER_MM
+        self.server.initial_camera.look_at = centre + [0.0, 0.0, 0.25]
+        self.server.initial_camera.position = centre + [1.9, -1.7, 1.2]
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+
+    def _pose_frames(self) -> None:
+        frames = self.model.frames()
+        for name, handle in self.frames.items():
+            t = frames.get(name)
+            if t is None:
+                handle.visible = False
+                continue
+            handle.position = t[:3, 3] * M_PER_MM
+            handle.wxyz = _wxyz(t)
+            handle.visible = True
+        hit = any(self.model.hands_in_beam())
+        self.meshes["cone"].color = COLORS["cone_hit"] if hit else COLORS["cone_clear"]
+
+    # --- GUI -------------------------------------------------------------------------------------------------------
+    def _build_gui(self) -> None:
+        gui, m = self.server.gui, self.model
+        dev = m.device
+        lo, hi, q = joints_to_user(dev.lower), joints_to_user(dev.upper), joints_to_user(m.q)
+        self.sliders = []
+        with gui.add_folder("Joints (mm, deg)"):
+            for i, key in enumerate(JOINT_KEYS):
+                step = 0.5 if IS_ANGLE[i] else 1.0
+                s = gui.add_slider(key, min=float(lo[i]), max=float(hi[i]), step=step, initial_value=float(q[i]),
+                                   hint=f"{JOINT_NAMES[i]}: {lo[i]:g} .. {hi[i]:g} {key.rsplit('_', 1)[1]}")
+                s.on_update(lambda _e, i=i, s=s: self._joint_moved(i, s.value))
+                self.sliders.append(s)
+        with gui.add_folder("DRR preview"):
+            self.preview_handle = gui.add_image(_to_rgb(None), label="DRR at the live pose", format="png")
+            self.xray_button = gui.add_button("X-ray (simulated exposure)")
+            self.xray_button.on_click(lambda _e: self._xray())
+        with gui.add_folder("Plan"):
+            names = m.roi_names()
+            self.roi_dropdown = gui.add_dropdown("ROI", options=names or ["(no labels)"],
+                                                 initial_value=m.roi_name if m.roi_name in names else
+                                                 (names[0] if names else "(no labels)"), disabled=not names)
+            self.roi_dropdown.on_update(lambda _e: self._roi_picked())
+            self.view_dropdown = gui.add_dropdown("view", options=list(SCENE_VIEWS), initial_value="ap")
+            self.plan_button = gui.add_button("Plan", disabled=not names)
+            self.plan_button.on_click(lambda _e: self.plan())
+            self.clear_button = gui.add_button("Clear plan")
+            self.clear_button.on_click(lambda _e: self.clear_plan())
+            self.plan_text = gui.add_markdown("No plan yet." if m.ghost_q is None else "Plan loaded from the session.")
+        with gui.add_folder("Guidance"):
+            self.guidance_text = gui.add_markdown("")
+        with gui.add_folder("Warnings"):
+            self.warnings_text = gui.add_markdown("")
+
+    def _texts(self) -> None:
+        moves = self.model.remaining_moves()
+        if self.model.ghost_q is None:
+            self.guidance_text.content = "No target: press Plan."
+        elif not moves:
+            self.guidance_text.content = "**At the planned pose.**"
+        else:
+            self.guidance_text.content = "Remaining moves (base first):\n\n" + "\n".join(
+                f"- {mv['joint']}: {mv['delta']:+.1f}" for mv in moves)
+        w = self.model.warnings()
+        self.warnings_text.content = "\n".join(f"- {x}" for x in w) if w else "none"
+
+    # --- events ----------------------------------------------------------------------------------------------------
+    def refresh(self, preview: str | None = "coarse") -> None:
+        """Re-pose the scene from the model; then render the preview ("coarse", "full" or None)."""
+        with self.lock:
+            t0 = time.perf_counter()
+            with self.server.atomic():
+                self._pose_frames()
+                self._texts()
+            self.server.flush()
+            self.pose_updates += 1
+            self.last_pose_s = time.perf_counter() - t0
+            if preview:
+                self._preview(preview)
+
+    def _preview(self, level: str) -> None:
+        t0 = time.perf_counter()
+        img = self.model.preview(self.coarse_factor if level == "coarse" else self.full_factor)
+        self.preview_image = img
+        self.preview_handle.image = _to_rgb(img)
+        self.preview_handle.label = f"DRR at the live pose ({level})"
+        self.server.flush()
+        self.preview_updates[level] += 1
+        self.last_preview_s = self.preview_s[level] = time.perf_counter() - t0
+
+    def _joint_moved(self, index: int, value_user: float) -> None:
+        with self.lock:
+            user = joints_to_user(self.model.q)
+            user[index] = float(value_user)
+            v = float(joints_from_user(user)[index])  # the one conversion of the joint vector
+            if np.isclose(self.model.q[index], v, rtol=0, atol=1e-12):
+                return
+            self.model.set_joint(index, v)
+            self._drive_tracker()
+            self.refresh("coarse")
+            self._schedule_full()
+
+    def _drive_tracker(self) -> None:
+        if getattr(self, "_drive", False):
+            self._tracker.set_joints(self.model.q, time.monotonic() - self._tracker_t0)
+
+    def _schedule_full(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer = threading.Timer(self.settle_s, lambda: self._preview_locked("full"))
+        self._timer.daemon = True
+        self._timer.start()
+
+    def _preview_locked(self, level: str) -> None:
+        with self.lock:
+            self._preview(level)
+
+    def _hand_moved(self, index: int, ctl) -> None:
+        with self.lock:
+            self.model.set_hand(index, np.asarray(ctl.position) / M_PER_MM)
+            self.refresh(preview=None)
+
+    def _roi_picked(self) -> None:
+        with self.lock:
+            name = self.roi_dropdown.value
+            if name in self.model.roi_names():
+                self.model.set_roi(name)
+                part = self.model.parts["roi"]
+                self.meshes["roi"] = self.server.scene.add_mesh_simple(
+                    "/ct/roi", part.vertices_mm * M_PER_MM, part.faces, color=part.color, opacity=part.opacity,
+                    side="double", cast_shadow=False, receive_shadow=False)
+
+    def set_joints(self, q) -> None:
+        """Set the live joints (8,), mm and rad, from code (a tracker, a test): sliders follow."""
+        with self.lock:
+            self.model.set_joints(q)
+            self._drive_tracker()
+            for s, v in zip(self.sliders, joints_to_user(self.model.q), strict=True):
+                s.value = float(v)
+            self.refresh("full")
+
+    def plan(self) -> None:
+        """Run the planner for the picked ROI and view; show the ghost and the moves (or why it failed)."""
+        with self.lock:
+            self.plan_button.disabled = True
+            try:
+                t0 = time.perf_counter()
+                plan = self.model.run_plan(self.view_dropdown.value)
+                self.plan_text.content = (f"{self.view_dropdown.value} of {self.model.roi_name}: mode {plan.mode}, "
+                                          f"source {plan.distance_mm:.0f} mm from the ROI, tilt "
+                                          f"{np.degrees(plan.tilt_rad):.1f} deg ({time.perf_counter() - t0:.2f} s)")
+                if self.model.ghost_q is None:
+                    self.plan_text.content += "; the device cannot reach it"
+            except InputError as e:
+                self.plan_text.content = f"No plan: {e}"
+            finally:
+                self.plan_button.disabled = False
+            self.refresh(preview=None)
+
+    def clear_plan(self) -> None:
+        with self.lock:
+            self.model.clear_plan()
+            self.plan_text.content = "No plan yet."
+            self.refresh(preview=None)
+
+    def _xray(self) -> None:
+        """Show a simulated exposure, log-converted against its brightest pixel (bone bright, as the DRR)."""
+        with self.lock:
+            x = self.model.xray(self.full_factor)
+            if x is None:
+                return
+            li = -np.log(np.clip(x / max(float(np.max(x)), 1e-9), 1e-6, 1.0))
+            self.preview_handle.image = _to_rgb(np.where(x > 0, li, 0.0))
+            self.preview_handle.label = "simulated X-ray (Poisson noise, scatter), log-converted"
+
+    def follow(self, tracker, period_s: float = 1 / 30, drive: bool = False) -> None:
+        """Show the C-arm as ``tracker`` (a :class:`carmnav.tracking.Tracker`: ``latest(now_s)``) reads it, as the
+        green "tracked" C-arm, polled every ``period_s`` in a background thread (``carmnav.tracking.read_carm``;
+        an incomplete reading hides it and lists its problems under Warnings). ``drive``: the tracker is a
+        simulator (``set_joints(q, t_s)``) whose C-arm follows the sliders, so the tracked pose shows its noise,
+        latency and dropouts."""
+        from carmnav.tracking import read_carm
+
+        t0 = time.monotonic()
+        self._tracker, self._tracker_t0, self._drive = tracker, t0, drive
+        if drive:
+            tracker.set_joints(self.model.q, 0.0)
+        self._follow_stop = threading.Event()
+
+        def loop():
+            prev = None
+            while not self._follow_stop.wait(period_s):
+                frame = tracker.latest(time.monotonic() - t0)
+                with self.lock:
+                    if frame is None:
+                        self.model.set_tracked(None, ["no tracker frame"])
+                    else:
+                        r = read_carm(frame, self.model.device, self.model.tracker_from_base, previous_q=prev)
+                        prev = r.q if r.complete else prev
+                        self.model.set_tracked(r.q if r.complete else None, r.problems)
+                    self.tracker_updates += 1
+                    self.refresh(preview=None)
+
+        self.tracker_updates = 0
+        self._follow_thread = threading.Thread(target=loop, daemon=True, name="carmnav-scene-tracker")
+        self._follow_thread.start()
+
+    def stop(self) -> None:
+        """Stop the server (and a pending preview, a tracker poll)."""
+        if self._timer is not None:
+            self._timer.cancel()
+        if getattr(self, "_follow_stop", None) is not None:
+            self._follow_stop.set()
+            self._follow_thread.join(timeout=2.0)
+        self.server.stop()

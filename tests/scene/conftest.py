@@ -1,0 +1,13 @@
+"""Scene fixtures: a fresh demo scene per test, on the session's coarse phantom."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture
+def demo_model(phantom_coarse):
+    """The demo room's scene (quick meshes) on the 2 mm phantom; each test gets its own (it is mutable)."""
+    from carmnav.demo._stage_scene import demo_scene
+
+    return demo_scene(phantom_coarse, quick=True)
