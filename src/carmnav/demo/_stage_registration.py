@@ -37,9 +37,14 @@ def run(ctx: DemoContext) -> StageResult:
         projectors.append(p_ct.with_pose(truth @ p_ct.tracker_from_source))
     vol = prepared_volume(ph.volume)
     xrays = simulate_views(ph.volume, truth, projectors, seed=ctx.seed + 1)
-    # The start: a rough pre-registration (e.g. from skin markers) 9 mm / 4.5 deg off.
-    offset = np.r_[np.deg2rad([2.0, -3.0, 2.5]), 6.0, -4.0, 5.0]
-    init = perturb(truth, offset, centre_tr)
+    # The start: the appearance model's surface-to-CT pose when that stage ran, else a rough pre-registration
+    # (as from skin markers) 9 mm / 4.5 deg off.
+    surface_start = ctx.state.get("tracker_from_ct_surface")
+    if surface_start is not None:
+        init, start = np.asarray(surface_start, dtype=float), "the appearance model's surface-to-CT pose"
+    else:
+        offset = np.r_[np.deg2rad([2.0, -3.0, 2.5]), 6.0, -4.0, 5.0]
+        init, start = perturb(truth, offset, centre_tr), "a rough pre-registration (9 mm / 4.5 deg off the truth)"
     res = register(vol, xrays, init, roi=r)
     single = register(vol, xrays[:1], init, roi=r)
     e0, e1, e2 = (mtre(t, truth, target_ct) for t in (init, single.tracker_from_ct, res.tracker_from_ct))
@@ -56,6 +61,7 @@ def run(ctx: DemoContext) -> StageResult:
     results = {
         "roi": ROI,
         "initial_mtre_mm": e0,
+        "start": start,
         "biplane": {"mtre_mm": e2, "converged": bool(res.converged), "message": res.message, "time_s": res.time_s,
                     "iterations": res.iterations, "ncc": res.ncc.tolist(),
                     "rotation_error_deg": float(np.degrees(rotation_angle(res.tracker_from_ct
@@ -70,7 +76,7 @@ def run(ctx: DemoContext) -> StageResult:
     section = Section(
         "Registration (CT to tracker, intensity-based 2D/3D)",
         text=(f"Simulated {VIEW_NAMES[0]} and {VIEW_NAMES[1]} exposures of the phantom at its true pose (exact "
-              f"line integrals, Poisson noise, 20 % scatter blur), registered from a start {e0:.1f} mm mTRE off "
+              f"line integrals, Poisson noise, 20 % scatter blur), registered from {start}, {e0:.1f} mm mTRE off "
               f"over {ROI}. Biplane: mTRE {e2:.2f} mm in {res.time_s:.1f} s ({res.message}). One view "
               f"({VIEW_NAMES[0]}): mTRE {e1:.2f} mm (depth along the beam is its weak direction). The planning "
               "stage uses the registered pose and its covariance, which is uncalibrated (a noise-model estimate; "
