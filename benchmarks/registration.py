@@ -14,6 +14,12 @@ Peer: DiffDRR (CPU) on the first --peer-cases chest cases when it imports (see b
 
     python benchmarks/registration.py --n 50            # everything
     python benchmarks/registration.py --n 10 --scenes chest
+
+With ``--scheduler local|tcp://host:8786`` the phantom cases are mapped through carmnav.evaluation's dask harness
+instead (one run per ``--workers`` count, each case's record kept in ``--results``; see
+benchmarks/README_evaluation.md):
+
+    python benchmarks/registration.py --scheduler local --workers 1 2 --n 8 --quick
 """
 
 from __future__ import annotations
@@ -199,7 +205,16 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--scheduler", default=None,
+                    help="map the phantom cases over dask.distributed: 'local' or tcp://host:8786")
+    ap.add_argument("--workers", nargs="+", type=int, default=[2], help="worker processes per run (local)")
+    ap.add_argument("--quick", action="store_true", help="distributed runs: 256^2 detectors at 1.2 mm")
+    ap.add_argument("--results", type=Path, default=None, help="distributed runs: keep the case records here")
+    ap.add_argument("--numba-threads", type=int, default=None,
+                    help="distributed runs: numba threads per worker (default: CPUs // workers)")
     args = ap.parse_args()
+    if args.scheduler is not None:
+        return run_distributed(args)
     rows, curves = [], {}
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"NUMBA_NUM_THREADS={os.environ.get('NUMBA_NUM_THREADS', 'default')}; "
@@ -231,6 +246,51 @@ def main():
                                          + f" (n={b['n']})" for b in c))
     if args.json:
         args.json.write_text(json.dumps({"rows": rows, "capture_range": curves}, indent=1))
+
+
+def run_distributed(args):
+    """The phantom's seeded cases through carmnav.evaluation.run_cases, once per worker count (each worker's numba
+    gets os.cpu_count() // workers threads); prints wall time (cluster start included), speed-up over the first
+    count, and accuracy."""
+    import sys
+    import tempfile
+
+    from carmnav.errors import InputError
+    from carmnav.evaluation import phantom_registration_case, phantom_registration_cases, run_cases
+
+    scene = {"size_px": 256, "pixel_spacing_mm": 1.2} if args.quick else {"size_px": 512, "pixel_spacing_mm": 0.6}
+    print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
+          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; commit {_commit()}; scheduler {args.scheduler}; "
+          f"phantom L3, {scene['size_px']}^2 at {scene['pixel_spacing_mm']} mm; load average {os.getloadavg()[0]:.1f}")
+    rows = []
+    for nv in args.views:
+        cases = phantom_registration_cases(args.n, seed=args.seed, max_translation_mm=args.max_translation_mm,
+                                           max_rotation_deg=args.max_rotation_deg, views=nv, **scene)
+        for w in args.workers:
+            threads = args.numba_threads or max(1, (os.cpu_count() or 1) // max(1, w))
+            os.environ["NUMBA_NUM_THREADS"] = str(threads)  # the worker processes inherit it
+            with tempfile.TemporaryDirectory() as tmp:
+                folder = (args.results / f"{nv}v-{w}w") if args.results else Path(tmp)
+                try:
+                    b = run_cases(phantom_registration_case, cases, folder, scheduler=args.scheduler, workers=w)
+                except InputError as e:
+                    print(f"carmnav: error: {e}", file=sys.stderr)
+                    raise SystemExit(2) from None
+            ok = [r.result for r in b.ok]
+            rows.append({"views": nv, "workers": b.workers, "n": len(b.records), "failed": len(b.failed),
+                         "wall_s": b.wall_s, "sum_case_s": sum(r.time_s for r in b.records),
+                         "success_rate": float(np.mean([d["final_mtre_mm"] < 1.0 for d in ok])) if ok else 0.0,
+                         "median_mtre_mm": float(np.median([d["final_mtre_mm"] for d in ok])) if ok else float("nan"),
+                         "numba_threads": threads, "load_after": os.getloadavg()[0]})
+    print(f"\n{'views':<8} {'workers':>7} {'numba thr':>9} {'n':>3} {'failed':>6} {'wall':>8} {'sum of cases':>12} "
+          f"{'speed-up':>8} {'success':>7} {'median mTRE':>11} {'load':>5}")
+    for r in rows:
+        base = next(q for q in rows if q["views"] == r["views"])
+        print(f"{'AP' if r['views'] == 1 else 'biplane':<8} {r['workers']:>7} {r['numba_threads']:>9} {r['n']:>3} "
+              f"{r['failed']:>6} {r['wall_s']:>7.1f}s {r['sum_case_s']:>11.1f}s {base['wall_s'] / r['wall_s']:>7.2f}x "
+              f"{r['success_rate']:>7.0%} {r['median_mtre_mm']:>8.3f} mm {r['load_after']:>5.1f}")
+    if args.json:
+        args.json.write_text(json.dumps({"rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

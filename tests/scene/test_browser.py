@@ -7,6 +7,7 @@ Timings (page ready, joint move to the scene, to the coarse DRR) are printed, no
 from __future__ import annotations
 
 import io
+import os
 import shutil
 import socket
 import tempfile
@@ -65,7 +66,9 @@ def browser():
 def server(demo_model):
     from carmnav.scene import serve
 
-    srv = serve(demo_model, port=_free_port(), settle_s=0.3)
+    # CARMNAV_SCENE_ENV_MAP=warehouse measures the page with viser's image-based lighting (docs/scene.md)
+    srv = serve(demo_model, port=_free_port(), settle_s=0.3,
+                environment_map=os.environ.get("CARMNAV_SCENE_ENV_MAP") or None)
     try:
         yield srv
     finally:
@@ -120,7 +123,9 @@ def test_scene_joint_drr_and_plan_in_headless_chromium(browser, server):
 
     t0 = time.perf_counter()
     browser.get(server.url)
-    _wait(lambda: len(_sliders(browser)) >= 8 and _drr_src(browser))
+    _wait(lambda: len(_sliders(browser)) >= 8, step_s=0.02)
+    gui_s = time.perf_counter() - t0
+    _wait(lambda: _drr_src(browser))
     _wait(lambda: _drawn(_view(browser)) > 0.02, timeout_s=60)
     ready_s = time.perf_counter() - t0
     time.sleep(0.5)  # let the renderer settle
@@ -144,6 +149,7 @@ def test_scene_joint_drr_and_plan_in_headless_chromium(browser, server):
     coarse_s = time.perf_counter() - t_key
     _wait(lambda: _drr_src(browser) != src0, step_s=0.01)
     seen_s = time.perf_counter() - t_key
+    server_pose_ms, server_coarse_ms = 1000 * server.last_pose_s, 1000 * server.preview_s["coarse"]  # this move's
     orbital.send_keys(Keys.END)  # to the upper limit
     _wait(lambda: abs(server.model.q[7] - server.model.device.upper[7]) < 1e-9)
     _wait(lambda: server.preview_updates["full"] >= 2)  # the full-resolution preview once the slider settles
@@ -174,8 +180,8 @@ def test_scene_joint_drr_and_plan_in_headless_chromium(browser, server):
     ghost_src = server.model.frames()["ghost/source"]
     assert np.allclose(ghost_src[:3, 3], server.model.plan.tracker_from_source[:3, 3], atol=1e-4)
     assert "Remaining moves" in browser.find_element(By.TAG_NAME, "body").text
-    print(f"\nbrowser: page ready {ready_s:.2f} s; joint key -> scene posed {1000 * pose_s:.0f} ms, coarse DRR "
+    print(f"\nbrowser: page ready {ready_s:.2f} s (controls shown after {gui_s:.2f} s); joint key -> scene posed "
+          f"{1000 * pose_s:.0f} ms, coarse DRR "
           f"{1000 * coarse_s:.0f} ms, DRR panel changed in the page {1000 * seen_s:.0f} ms after the key (server "
-          f"side: pose update {1000 * server.last_pose_s:.1f} ms, coarse DRR "
-          f"{1000 * server.preview_s['coarse']:.1f} ms); "
+          f"side: pose update {server_pose_ms:.1f} ms, coarse DRR {server_coarse_ms:.1f} ms); "
           f"Plan to ghost {plan_s:.2f} s; 3D view mean {stats[0]:.0f} std {stats[1]:.0f} drawn {100 * stats[2]:.0f} %")

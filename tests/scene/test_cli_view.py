@@ -67,6 +67,9 @@ def test_port_in_use_names_the_next_free_port(capsys):
     (["--demo", "--port", "70000"], ["--port", "70000"]),
     (["--demo", "--serve-s", "-1"], ["--serve-s"]),
     (["--demo", "--tracker", "optitrack"], ["--tracker", "optitrack"]),
+    (["--demo", "--plan-view", "bullseye", "--bullseye-axis", "0,0"], ["--bullseye-axis", "0,0"]),
+    (["--demo", "--plan-view", "bullseye", "--bullseye-axis", "0,0,0"], ["--bullseye-axis", "non-zero"]),
+    (["--demo", "--bullseye-axis", "up"], ["--bullseye-axis", "'up'"]),
     (["--session", "no_such_folder"], ["no_such_folder", "does not exist"]),
 ])
 def test_bad_input_is_one_line_exit_2(tmp_path, monkeypatch, capsys, args, words):

@@ -18,7 +18,7 @@ def test_empty_session_shows_the_carm_and_names_every_missing_part(tmp_path):
         assert name in text
     assert m.preview() is None
     assert np.allclose(m.q, m.device.home)
-    assert any(w.startswith("missing: mesh.ply") for w in m.warnings())
+    assert any(w.startswith("missing: model/mesh.ply") for w in m.warnings())
 
 
 def test_session_with_the_phantom_files(tmp_path, phantom_coarse):

@@ -63,3 +63,28 @@ def test_tube_arc_volume_matches_the_swept_section():
     v, f = S.tube_arc([0, 0, 0], R, a0, a1, w, d, n=200)
     assert S.mesh_volume(v, f) == pytest.approx((a1 - a0) * R * 2 * w * 2 * d, rel=1e-3)
     assert _edges_shared_twice(f)
+
+
+def test_decimate_keeps_the_shape_within_its_cell():
+    """Vertex clustering of a finely tessellated sphere: at most max_faces, the volume close to the sphere's
+    4/3 pi r^3, every vertex within the cube's diagonal of the sphere, outward winding kept."""
+    from scipy.spatial import ConvexHull
+
+    from carmnav.scene import decimate, mesh_volume
+
+    rng = np.random.default_rng(0)
+    r = 80.0
+    p = rng.normal(size=(6000, 3))
+    p = r * p / np.linalg.norm(p, axis=1, keepdims=True)
+    hull = ConvexHull(p)
+    f = hull.simplices.copy()
+    flip = np.einsum("ij,ij->i", np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]), p[f].mean(axis=1)) < 0
+    f[flip] = f[flip][:, ::-1]
+    assert len(f) > 10000
+    v2, f2, cell = decimate(p, f, 2000)
+    assert 500 < len(f2) <= 2000 and cell > 0 and len(v2) < len(p)
+    assert abs(np.linalg.norm(v2, axis=1) - r).max() <= np.sqrt(3) * cell
+    sphere = 4 / 3 * np.pi * r**3
+    assert abs(mesh_volume(v2, f2) - sphere) < 0.05 * sphere  # positive: still outward
+    v3, f3, c3 = decimate(p, f, len(f))  # small enough already: unchanged
+    assert c3 == 0 and v3 is not None and np.array_equal(f3, f)

@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "carmnav.cli._kinematics",
     "carmnav.cli._plan",
     "carmnav.cli._guide",
+    "carmnav.cli._motion",
     "carmnav.cli._view",
     "carmnav.cli._demo",
 )

@@ -19,8 +19,11 @@ def register(app: typer.Typer) -> None:
         demo: bool = typer.Option(False, "--demo", help="The demo room: the phantom, the Arcadis Varic, a hand."),
         session: Path = typer.Option(None, "--session", help="A session folder (docs/scene.md lists its files)."),
         port: int = typer.Option(8080, help="Port on 127.0.0.1 (a port in use: the error names the next free one)."),
-        plan: str = typer.Option(None, "--plan-view", help="Plan this view (ap, lateral, oblique) at start: the "
-                                                           "ghost C-arm."),
+        plan: str = typer.Option(None, "--plan-view", help="Plan this view (ap, lateral, oblique, bullseye) at "
+                                                           "start: the ghost C-arm."),
+        bullseye_axis: str = typer.Option(None, "--bullseye-axis", help="The bull's-eye view's axis in the CT "
+                                          "frame (RAS), 'x,y,z', e.g. a screw hole's direction (default: the ROI's "
+                                          "own AP axis)."),
         snapshot: Path = typer.Option(None, help="Write a picture of the scene (.png, .svg, .pdf, .jpg) and exit; "
                                                  "no server."),
         serve_s: float = typer.Option(0.0, "--serve-s", help="Stop the server after this many seconds (0: run "
@@ -37,6 +40,7 @@ def register(app: typer.Typer) -> None:
             raise InputError("give exactly one of --demo or --session DIR")
         if plan is not None and plan not in SCENE_VIEWS:
             raise InputError(f"--plan-view must be one of {', '.join(SCENE_VIEWS)}, got {plan!r}")
+        axis = None if bullseye_axis is None else _axis(bullseye_axis)
         if tracker not in (None, "sim"):
             raise InputError(f"--tracker must be 'sim' (the simulated tracker), got {tracker!r}")
         if serve_s < 0:
@@ -69,6 +73,7 @@ def register(app: typer.Typer) -> None:
             model = load_session(session)
             for m in model.missing:
                 typer.echo(f"missing: {m}")
+        model.bullseye_axis_ct = axis
         if plan is not None:
             model.run_plan(plan)
         if snapshot is not None:
@@ -97,3 +102,16 @@ def register(app: typer.Typer) -> None:
             pass
         finally:
             server.stop()
+
+
+def _axis(text: str):
+    """'x,y,z' as a unit 3-vector (InputError for anything else)."""
+    import numpy as np
+
+    try:
+        v = np.array([float(x) for x in text.split(",")])
+    except ValueError:
+        v = np.array([])
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-9:
+        raise InputError(f"--bullseye-axis must be a non-zero direction 'x,y,z' (CT frame), got {text!r}")
+    return v / np.linalg.norm(v)

@@ -47,13 +47,9 @@ def run(ctx: DemoContext) -> StageResult:
                 snapshot_figure(model, dpi=80 if ctx.quick else 110))]
     results = {"parts": len(model.parts), "home": model.status()}
     if plan is not None and plan.joints_fixed_base is not None:
-        for key in ("joints_fixed_base", "joints_mobile_base"):
-            j = getattr(plan, key)
-            if j["reachable"]:
-                model.ghost_q = np.asarray(j["q"], dtype=float)
-                results["ghost_joints"] = key
-                break
-        model.plan = plan
+        model.set_plan(plan)
+        if model.ghost_base is not None:
+            results["ghost_joints"] = f"joints_{model.ghost_base}_base"
         if model.ghost_q is not None:
             figures.append(("The planned pose as a ghost (blue), from the planning stage", snapshot_figure(
                 model, dpi=80 if ctx.quick else 110)))
@@ -65,7 +61,8 @@ def run(ctx: DemoContext) -> StageResult:
              "warnings at home": "; ".join(results["home"]["warnings"]) or "none"}
     if "ghost_source_error_mm" in results:
         table["ghost source vs plan (mm)"] = f"{results['ghost_source_error_mm']:.2g}"
-        table["moves to the ghost"] = ", ".join(f"{m['joint']} {m['delta']:+.1f}" for m in results["moves"])
+        table["moves to the ghost"] = ", ".join(f"{m['joint']} {m['delta']:+.1f} {m['unit']}"
+                                                for m in results["moves"]) or "none"
     section = Section(
         "Virtual scene",
         text=("The scene `carmnav view --demo` serves, drawn here with matplotlib from the same renderer-independent "

@@ -9,8 +9,8 @@ are two front ends of the same model. See docs/scene.md.
 
 from carmnav.scene._build import BONE_HU, SKIN_HU, load_session, scene_from_ct
 from carmnav.scene._carm import CARM_COLORS, carm_parts
-from carmnav.scene._model import COLORS, LINK_FRAMES, SCENE_VIEWS, Part, SceneModel
-from carmnav.scene._shapes import mesh_volume
+from carmnav.scene._model import COLORS, LINK_FRAMES, SCENE_VIEWS, Part, PointCloud, SceneModel
+from carmnav.scene._shapes import decimate, mesh_volume
 from carmnav.scene._snapshot import snapshot_figure
 
 __all__ = [
@@ -21,8 +21,10 @@ __all__ = [
     "SCENE_VIEWS",
     "SKIN_HU",
     "Part",
+    "PointCloud",
     "SceneModel",
     "carm_parts",
+    "decimate",
     "load_session",
     "mesh_volume",
     "scene_from_ct",

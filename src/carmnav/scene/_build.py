@@ -8,8 +8,9 @@ what is missing (``SceneModel.missing``):
 | ``ct.nii.gz`` | the CT (any format ``carmnav.ct.load_volume`` reads: also ``ct.nrrd``, ``ct.mha``) | ct |
 | ``labels.nii.gz`` + ``labels.csv`` | the label map (ROI picker, planning) | ct |
 | ``skin.ply`` | the CT's skin surface (else the -300 HU isosurface of the CT) | ct |
-| ``mesh.ply`` | the appearance model (reconstruction) | tracker |
-| ``tracker_from_ct.json`` | the CT's pose (transform file, e.g. from ``carmnav register``) | |
+| ``model/mesh.ply`` (or ``mesh.ply``) | the appearance model (``carmnav reconstruct``'s model folder) | tracker |
+| ``model/points.ply`` | the reconstruction's point cloud, drawn as points | tracker |
+| ``tracker_from_ct.json`` | the CT's pose (transform file, e.g. from ``carmnav register``; else the model folder's) | |
 | ``tracker_from_base.json`` | where the C-arm base stands (else the plan's, else the tracker origin) | |
 | ``joints.json`` | the live joints (joint configuration file; its ``device`` names the profile) | |
 | ``plan.json`` | a plan (``carmnav plan``): the ghost C-arm, its hands and table | tracker |
@@ -128,16 +129,24 @@ def load_session(folder, device=None, roi_name: str | None = None) -> SceneModel
     else:
         missing.append("labels.nii.gz (the label map): no ROI picker and no planning")
     t_ct = None
-    if (folder / "tracker_from_ct.json").is_file():
-        t_ct = read_transform(folder / "tracker_from_ct.json", "ct", "tracker")
+    t_ct_file = _first(folder, ("tracker_from_ct.json", "model/tracker_from_ct.json"))
+    if t_ct_file is not None:
+        t_ct = read_transform(t_ct_file, "ct", "tracker")
     elif volume is not None:
         missing.append("tracker_from_ct.json (the CT's pose, from carmnav register): the CT is not shown")
     skin = read_ply(folder / "skin.ply") if (folder / "skin.ply").is_file() else None
     appearance = None
-    if (folder / "mesh.ply").is_file():
-        appearance = read_ply(folder / "mesh.ply")
+    mesh_file = _first(folder, ("model/mesh.ply", "mesh.ply"))
+    points = read_ply(folder / "model" / "points.ply") if (folder / "model" / "points.ply").is_file() else None
+    if mesh_file is not None:
+        appearance = read_ply(mesh_file)
+        if len(appearance.faces) == 0:  # a mesh without faces: its vertices as points
+            missing.append(f"{mesh_file.relative_to(folder)} has no faces: its vertices are drawn as points")
+            points = appearance if points is None else points
+            appearance = None
     else:
-        missing.append("mesh.ply (no appearance model yet): the CT's skin is shown instead")
+        missing.append("model/mesh.ply (no appearance model yet, carmnav reconstruct): the CT's skin is shown "
+                       "instead")
     hands, table = [], None
     if plan is not None:
         inp = plan["inputs"]
@@ -151,10 +160,13 @@ def load_session(folder, device=None, roi_name: str | None = None) -> SceneModel
     model = scene_from_ct(device, t_base, q, volume=volume, labels=labels, tracker_from_ct=t_ct, hands=hands,
                           table=table, roi_name=roi_name, skin_mesh=skin, appearance_mesh=appearance,
                           cone_shape=(plan or {}).get("cone", "circular"), missing=missing)
+    if points is not None:
+        model.add_points("points", points, "tracker")
     if plan is not None:
         for key in ("joints_fixed_base", "joints_mobile_base"):
             j = plan.get(key)
             if j and j.get("reachable") and "joints" in j:
                 model.ghost_q = joints_from_dict(j["joints"], f"{folder / 'plan.json'}: {key}")
+                model.plan_dict, model.ghost_base = plan, key.split("_")[1]
                 break
     return model

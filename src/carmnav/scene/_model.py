@@ -15,22 +15,24 @@ import numpy as np
 
 from carmnav.errors import InputError
 from carmnav.geometry import XRayCone, apply, invert, translation
-from carmnav.kinematics import IS_ANGLE, JOINT_KEYS, JOINT_NAMES, joints_to_user
+from carmnav.kinematics import JOINT_KEYS, JOINT_NAMES, joints_to_user
 from carmnav.scene import _shapes as S
 from carmnav.scene._carm import CARM_COLORS, carm_parts
 
-__all__ = ["Part", "SceneModel", "LINK_FRAMES", "SCENE_VIEWS", "COLORS"]
+__all__ = ["Part", "PointCloud", "SceneModel", "LINK_FRAMES", "SCENE_VIEWS", "COLORS"]
 
 LINK_FRAMES = ("base", "cart", "column", "lift", "swivel", "horizontal", "angular", "orbital", "source", "detector")
 """The C-arm's frames (``carmnav.kinematics.Device.frames``), each a scene frame ``carm/<name>``."""
-SCENE_VIEWS = ("ap", "lateral", "oblique")
-"""Views the scene's Plan control offers (``carmnav.planning.request_for_roi``; oblique: 20 deg)."""
+SCENE_VIEWS = ("ap", "lateral", "oblique", "bullseye")
+"""Views the scene's Plan control offers (``carmnav.planning.request_for_roi``; oblique: 20 deg; bullseye: the beam
+along ``SceneModel.bullseye_axis_ct``, default the ROI's own AP principal axis, tilted at most 1 deg)."""
 COLORS = {"skin": (235, 190, 160), "bone": (245, 240, 220), "roi": (60, 200, 90), "table": (110, 110, 120),
           "hand": (200, 150, 120), "cone_clear": (255, 210, 60), "cone_hit": (230, 40, 40), "ghost": (80, 200, 255),
           "tracked": (70, 210, 110),
-          "appearance": (220, 180, 150)}
+          "appearance": (220, 180, 150), "points": (230, 170, 140)}
 """RGB (0-255) of the scene's parts that are not C-arm links (those are ``carmnav.scene.CARM_COLORS``)."""
 _OBLIQUE_DEG = 20.0
+_BULLSEYE_MAX_TILT_DEG = 1.0  # a hole seen end-on stays a circle (planning's default allows 10 deg)
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,6 +53,17 @@ class Part:
     kind: str = "carm"
 
 
+@dataclass(frozen=True, eq=False)
+class PointCloud:
+    """Points drawn as points (the reconstruction's ``points.ply``): name, frame, points_mm (N, 3) in that frame,
+    colors (N, 3) uint8 or None (then ``COLORS["points"]``)."""
+
+    name: str
+    frame: str
+    points_mm: np.ndarray
+    colors: np.ndarray | None = None
+
+
 @dataclass
 class SceneModel:
     """The operating room around a C-arm, renderer-independent. Mutable state: ``q``, ``ghost_q``, ``hands``.
@@ -64,6 +77,10 @@ class SceneModel:
         label map (ROI picker, planning), each None when the session has no CT.
     surface_points_mm, surface_normals : (N, 3) tracker frame, the patient surface the planner keeps clear.
     roi_name : the ROI label (planning and the highlighted box). missing : what the session lacked (messages).
+    bullseye_axis_ct : (3,) the bull's-eye view's axis in the CT frame (a screw hole, a pedicle), or None: the
+        ROI's AP principal axis (:meth:`bullseye_axis`). point_clouds : {name: :class:`PointCloud`} (drawn as points).
+    plan_dict : the plan as a plan-file dictionary (``carmnav.planning.plan_to_dict`` or ``read_plan``), the source
+        of the guidance target; ghost_base : "fixed" or "mobile", which of its joint targets the ghost shows.
     """
 
     device: object
@@ -85,6 +102,10 @@ class SceneModel:
     tracked_q: np.ndarray | None = None
     tracking_problems: list = field(default_factory=list)
     parts: dict = field(default_factory=dict)
+    point_clouds: dict = field(default_factory=dict)
+    bullseye_axis_ct: np.ndarray | None = None
+    plan_dict: dict | None = None
+    ghost_base: str | None = None
     tube_radius_mm: float = 120.0
     detector_depth_mm: float = 100.0
 
@@ -119,6 +140,11 @@ class SceneModel:
         """Add a :class:`carmnav.ct.Mesh` (vertices in ``frame``, e.g. "ct" or "tracker") as a part."""
         self.add_part(Part(name, frame, np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64),
                            COLORS.get(kind, (200, 200, 200)), opacity, kind))
+
+    def add_points(self, name: str, mesh, frame: str = "tracker") -> None:
+        """Add the vertices of a :class:`carmnav.ct.Mesh` (a point cloud, its colours if any) as points."""
+        colors = None if mesh.colors is None else np.asarray(mesh.colors, np.uint8)
+        self.point_clouds[name] = PointCloud(name, frame, np.asarray(mesh.vertices, float), colors)
 
     def set_roi(self, name: str) -> None:
         """Highlight the labelled structure ``name``: its bounding box in the CT frame (and plan for it)."""
@@ -294,11 +320,30 @@ class SceneModel:
         if view not in SCENE_VIEWS:
             raise InputError(f"unknown view {view!r}; use one of {', '.join(SCENE_VIEWS)}")
         extra = {"angle_deg": _OBLIQUE_DEG} if view == "oblique" else {}
+        if view == "bullseye":  # the beam along the axis, tilted at most _BULLSEYE_MAX_TILT_DEG (not the usual 10)
+            extra = {"axis_ct": self.bullseye_axis(), "max_shift_rad": np.radians(_BULLSEYE_MAX_TILT_DEG)}
         return request_for_roi(self.labels, self.roi_name, self.tracker_from_ct, self.device.projector(np.eye(4)),
                                view=view, hands=list(self.hands), surface_points_mm=self.surface_points_mm,
                                surface_normals=self.surface_normals, table=self.table, near_mm=near_mm,
                                far_mm=far_mm, device=self.device, tracker_from_base=self.tracker_from_base,
                                current_q=self.q, **extra)
+
+    def bullseye_axis(self) -> np.ndarray:
+        """The bull's-eye axis (3,) in the CT frame, unit: ``bullseye_axis_ct``, else the ROI's principal axis
+        nearest the CT's anterior direction (``carmnav.planning.anatomical_axes``), pointing posterior (the beam
+        of the AP view: source on the anterior side)."""
+        if self.bullseye_axis_ct is not None:
+            a = np.asarray(self.bullseye_axis_ct, dtype=float).reshape(3)
+            n = float(np.linalg.norm(a))
+            if not np.isfinite(n) or n < 1e-9:
+                raise InputError(f"the bull's-eye axis must be a non-zero 3-vector, got {a.tolist()}")
+            return a / n
+        from carmnav.ct import roi
+        from carmnav.planning import anatomical_axes
+
+        if self.labels is None or self.roi_name is None:
+            raise InputError("a bull's-eye view needs an ROI (pick one) or an axis")
+        return -anatomical_axes(roi(self.labels, self.roi_name).axes_ct)["anterior"]
 
     def run_plan(self, view: str = "ap", method: str = "optimal"):
         """Plan ``view`` (:func:`carmnav.planning.plan_view`) and show it as the ghost C-arm: the fixed-base joints
@@ -306,28 +351,59 @@ class SceneModel:
         satisfies the constraints (the ghost is then cleared)."""
         from carmnav.planning import plan_view
 
-        self.ghost_q, self.plan = None, None
+        self.clear_plan()
         plan = plan_view(self.plan_request(view), method=method, cone=self.cone_shape)
-        for key in ("joints_fixed_base", "joints_mobile_base"):
-            j = getattr(plan, key)
-            if j is not None and j["reachable"]:
-                self.ghost_q = np.asarray(j["q"], dtype=float)
-                break
-        self.plan = plan
+        self.set_plan(plan, {"roi": self.roi_name, "view": view})
         return plan
 
-    def clear_plan(self) -> None:
-        """Remove the ghost."""
-        self.ghost_q, self.plan = None, None
+    def set_plan(self, plan, inputs: dict | None = None) -> None:
+        """Show ``plan`` (a :class:`carmnav.planning.Plan`) as the ghost: its fixed-base joints when they reach the
+        pose, else the mobile-base ones (no ghost when neither does); it becomes the guidance target."""
+        from carmnav.planning import plan_to_dict
 
-    def remaining_moves(self, tol_mm: float = 0.5, tol_deg: float = 0.1) -> list[dict]:
-        """The joint moves from the live joints to the ghost, base joints first (guidance order), in user units:
-        ``{"joint": key, "delta": value}`` for each joint further than the tolerance. Empty without a ghost."""
-        if self.ghost_q is None:
+        self.clear_plan()
+        for base in ("fixed", "mobile"):
+            j = getattr(plan, f"joints_{base}_base")
+            if j is not None and j["reachable"]:
+                self.ghost_q, self.ghost_base = np.asarray(j["q"], dtype=float), base
+                break
+        self.plan = plan
+        self.plan_dict = plan_to_dict(plan, inputs=inputs)
+
+    def clear_plan(self) -> None:
+        """Remove the ghost (and the guidance target)."""
+        self.ghost_q, self.plan, self.plan_dict, self.ghost_base = None, None, None, None
+
+    def guidance_state(self, frame=None, now_s: float | None = None, tolerances=None):
+        """The :class:`carmnav.guidance.GuidanceState` from the live joints to the plan, as ``carmnav guide``
+        computes it (:class:`carmnav.guidance.Guide`, target :func:`carmnav.guidance.target_from_plan` of
+        ``plan_dict`` with the ghost's base, default :class:`carmnav.guidance.Tolerances`, base first, arm targets
+        retargeted from the measured base). ``frame`` : a tracker frame (``carmnav.tracking.TrackerFrame``) read
+        at ``now_s`` (s, the frame's clock); None: a noise-free frame of the live joints ``q`` (the sliders) from
+        :class:`carmnav.tracking.SimulatedTracker`. None without a plan with reachable joint targets."""
+        if self.plan_dict is None or self.ghost_base is None:
+            return None
+        from carmnav.guidance import Guide, target_from_plan
+
+        target = target_from_plan(self.plan_dict, self.ghost_base, self.device)
+        guide = Guide(target, self.device, tolerances)
+        if frame is None:
+            from carmnav.tracking import SimulatedTracker
+
+            trk = SimulatedTracker(self.device, target.tracker_from_base, self.q, noise_mm=0.0, latency_s=0.0,
+                                   occluded_orbital_deg=())
+            frame, now_s = trk.frame(0), 0.0
+        return guide.update(frame, frame.timestamp_s if now_s is None else now_s)
+
+    def remaining_moves(self, frame=None, now_s: float | None = None) -> list[dict]:
+        """The guidance moves (:meth:`guidance_state`) still to make, in guidance order (base first):
+        ``{"joint": key, "delta": remaining, "unit": "mm" or "deg", "tolerance": ...}`` for each joint outside its
+        tolerance. Empty without a plan or when guidance is stopped (no usable tracking)."""
+        st = self.guidance_state(frame, now_s)
+        if st is None:
             return []
-        d = joints_to_user(self.ghost_q) - joints_to_user(self.q)
-        tol = np.where(IS_ANGLE, tol_deg, tol_mm)
-        return [{"joint": k, "delta": float(v)} for k, v, t in zip(JOINT_KEYS, d, tol, strict=True) if abs(v) > t]
+        return [{"joint": m.joint, "delta": m.remaining, "unit": m.unit, "tolerance": m.tolerance}
+                for m in st.moves if not m.within]
 
     def status(self) -> dict:
         """A JSON-ready summary: joints (user units), source pose, hand clearances, collisions, plan, moves,
@@ -338,6 +414,7 @@ class SceneModel:
                "collision_clearance_mm": self.collision_clearances_mm(), "roi": self.roi_name,
                "ghost": self.ghost_q is not None, "tracked": self.tracked_q is not None,
                "moves": self.remaining_moves(), "warnings": self.warnings(),
+               "guidance": None if self.ghost_base is None else self.guidance_state().message,
                "missing": list(self.missing)}
         if self.plan is not None:
             out["plan"] = {"mode": self.plan.mode, "distance_mm": float(self.plan.distance_mm),

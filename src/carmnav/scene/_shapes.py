@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["box", "cylinder", "capsule", "tube_arc", "pyramid", "cone_fan", "mesh_volume", "merge"]
+__all__ = ["box", "cylinder", "capsule", "tube_arc", "pyramid", "cone_fan", "mesh_volume", "merge", "decimate"]
 
 
 def box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
@@ -141,3 +141,43 @@ def merge(*meshes) -> tuple[np.ndarray, np.ndarray]:
         fs.append(np.asarray(f, np.int64) + off)
         off += len(v)
     return np.vstack(vs), np.vstack(fs)
+
+
+def decimate(vertices, faces, max_faces: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """A mesh with at most ``max_faces`` triangles by vertex clustering (Rossignac and Borrel): the vertices in
+    each cube of a grid are merged into their mean; triangles that collapse (two corners in one cube) and
+    duplicates are dropped, the others keep their winding. The cube's edge (mm) starts at the one that leaves about
+    ``max_faces / 2`` vertices on the surface's area and grows by 25 % until the mesh fits.
+
+    Returns ``(vertices, faces, cell_mm)``; every vertex moves by at most the cube's diagonal, sqrt(3) cell_mm. A
+    mesh already small enough is returned unchanged (cell_mm 0). For display (the browser), not for measurement."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    if len(f) <= max_faces:
+        return v, f, 0.0
+    if max_faces < 4:
+        raise ValueError(f"max_faces must be >= 4, got {max_faces}")
+    tri = v[f]
+    area = 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+    cell = max(np.sqrt(area / (max_faces / 2.0)), 1e-9)
+    lo = v.min(axis=0)
+    while True:
+        keys = np.floor((v - lo) / cell).astype(np.int64)
+        _, cluster, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        cluster = cluster.reshape(-1)
+        nf = cluster[f]
+        keep = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 0] != nf[:, 2])
+        nf = nf[keep]
+        # one triangle per set of corners (the first winding seen)
+        _, first = np.unique(np.sort(nf, axis=1), axis=0, return_index=True)
+        nf = nf[np.sort(first)]
+        if len(nf) <= max_faces:
+            break
+        cell *= 1.25
+    nv = np.zeros((len(counts), 3))
+    np.add.at(nv, cluster, v)
+    nv /= counts[:, None]
+    used = np.unique(nf)  # drop the vertices of clusters left without a triangle
+    remap = np.full(len(nv), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return nv[used], remap[nf], float(cell)

@@ -7,11 +7,13 @@ import io
 import numpy as np
 
 from carmnav.geometry import apply
+from carmnav.scene._model import COLORS
 
 __all__ = ["snapshot_figure"]
 
 _ORDER = ("table", "carm", "appearance", "skin", "bone", "roi", "hand", "cone", "tracked", "ghost")
 _MAX_FACES = 6000  # per part: larger meshes are drawn with every k-th face (a picture, not a measurement)
+_MAX_POINTS = 5000  # per point cloud, likewise
 
 
 def snapshot_figure(model, *, elev_deg: float = 28.0, azim_deg: float = 35.0, size_in=(7.0, 5.5),
@@ -44,13 +46,21 @@ def snapshot_figure(model, *, elev_deg: float = 28.0, azim_deg: float = 35.0, si
         shade = 0.55 + 0.45 * np.abs(n @ light)
         color = part.color
         if part.kind == "cone":
-            from carmnav.scene._model import COLORS
-
             color = COLORS["cone_hit"] if hit else COLORS["cone_clear"]
         rgba = np.column_stack([np.outer(shade, np.asarray(color) / 255.0), np.full(len(f), part.opacity)])
         ax.add_collection3d(Poly3DCollection(tri, facecolors=np.clip(rgba, 0, 1), edgecolors="none"))
         if part.kind not in ("table",):
             lo, hi = np.minimum(lo, v.min(axis=0)), np.maximum(hi, v.max(axis=0))
+    for pc in model.point_clouds.values():
+        if pc.frame not in frames:
+            continue
+        p = apply(frames[pc.frame], pc.points_mm)
+        k = max(1, len(p) // _MAX_POINTS)
+        rgb = (np.asarray(pc.colors[::k], float) / 255.0 if pc.colors is not None else
+               np.tile(np.asarray(COLORS["points"]) / 255.0, (len(p[::k]), 1)))
+        ax.scatter(p[::k, 0], p[::k, 1], p[::k, 2], c=rgb, s=1.5, depthshade=False, linewidths=0)
+        if len(p):
+            lo, hi = np.minimum(lo, p.min(axis=0)), np.maximum(hi, p.max(axis=0))
     lo[2] = 0.0  # the floor
     centre, half = (lo + hi) / 2, float(np.max(hi - lo)) / 2
     ax.set_xlim(centre[0] - half, centre[0] + half)

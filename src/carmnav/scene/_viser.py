@@ -19,6 +19,7 @@ import numpy as np
 from carmnav.errors import InputError
 from carmnav.kinematics import IS_ANGLE, JOINT_KEYS, JOINT_NAMES, joints_from_user, joints_to_user
 from carmnav.scene._model import COLORS, SCENE_VIEWS
+from carmnav.scene._shapes import decimate
 
 __all__ = ["SceneServer", "port_is_free", "next_free_port"]
 
@@ -70,11 +71,17 @@ class SceneServer:
     coarse_factor, full_factor : preview downsampling while a joint moves and after it settles (``settle_s``).
     Counters and timings for tests and the CLI: ``pose_updates``, ``preview_updates`` (coarse, full),
     ``last_pose_s``, ``last_preview_s``, ``preview_s`` (the last of each level). ``url`` is the page's address.
-    ``stop()`` shuts it down.
+    ``stop()`` shuts it down. environment_map : a viser HDRI preset name for image-based lighting, or None (the
+    default): plain directional lights, because the browser prefilters the HDRI before it draws the first mesh,
+    which took about 9 s of the page's 13 s in software WebGL (docs/scene.md, "Page-ready time").
+    max_faces : a part with more triangles is sent decimated to at most this many (``carmnav.scene.decimate``,
+    vertex clustering; the model keeps the full mesh for its checks); ``decimated`` lists {part: (faces before,
+    after, cell mm)}.
     """
 
     def __init__(self, model, port: int = 8080, host: str = "127.0.0.1", coarse_factor: int = 16,
-                 full_factor: int = 4, settle_s: float = 0.3, verbose: bool = False):
+                 full_factor: int = 4, settle_s: float = 0.3, verbose: bool = False,
+                 environment_map: str | None = None, max_faces: int = 30000):
         import viser
 
         if not 0 < int(port) < 65536:
@@ -93,6 +100,7 @@ class SceneServer:
         self.preview_s = {"coarse": 0.0, "full": 0.0}
         self.preview_image = None
         self._timer: threading.Timer | None = None
+        import carmnav.guidance  # noqa: F401  (imported now, not on the first joint move after a plan)
         with contextlib.redirect_stdout(sys.stdout if verbose else io.StringIO()):  # viser's banner
             self.server = viser.ViserServer(host=host, port=int(port), verbose=verbose)
         if self.server.get_port() != int(port):  # lost a race for the port: viser moved on by itself
@@ -100,6 +108,9 @@ class SceneServer:
             self.server.stop()
             raise InputError(f"port {port} on {host} is in use; try --port {got}")
         self.host, self.port = host, int(port)
+        self.environment_map = environment_map
+        self.max_faces = int(max_faces)
+        self.decimated = {}
         self.url = f"http://{host}:{self.port}"
         self._build_scene()
         self._build_gui()
@@ -109,6 +120,8 @@ class SceneServer:
     def _build_scene(self) -> None:
         sc = self.server.scene
         sc.set_up_direction("+z")
+        sc.configure_environment_map(self.environment_map)  # None: no HDRI to prefilter (see the class docstring)
+        sc.configure_default_lights(True, cast_shadow=False)
         self.frames = {}
         frames = self.model.frames()
         names = set(frames) | {p.frame for p in self.model.parts.values()}  # ghost/tracked ones start hidden
@@ -122,10 +135,19 @@ class SceneServer:
         for part in self.model.parts.values():
             node = part.name.rsplit("/", 1)[-1]
             path = f"/{node}" if part.frame == "tracker" else f"/{part.frame}/{node}"
+            v, f, cell = decimate(part.vertices_mm, part.faces, self.max_faces)
+            if cell > 0:
+                self.decimated[part.name] = (len(part.faces), len(f), cell)
             self.meshes[part.name] = sc.add_mesh_simple(
-                path, part.vertices_mm * M_PER_MM, part.faces, color=part.color,
+                path, v * M_PER_MM, f, color=part.color,
                 opacity=None if part.opacity >= 1 else part.opacity, side="double" if part.opacity < 1 else "front",
                 cast_shadow=False, receive_shadow=False)  # shadows cost much in software WebGL; a room needs none
+        self.point_handles = {}
+        for pc in self.model.point_clouds.values():
+            path = f"/{pc.name}" if pc.frame == "tracker" else f"/{pc.frame}/{pc.name}"
+            colors = pc.colors if pc.colors is not None else COLORS["points"]
+            self.point_handles[pc.name] = sc.add_point_cloud(path, pc.points_mm * M_PER_MM, colors,
+                                                             point_size=0.004, point_shape="circle")
         sc.add_grid("/floor", width=8.0, height=8.0, cell_size=0.5, plane="xy")
         self.hand_controls = []
         for i, h in enumerate(self.model.hands):
@@ -175,6 +197,11 @@ class SceneServer:
                                                  (names[0] if names else "(no labels)"), disabled=not names)
             self.roi_dropdown.on_update(lambda _e: self._roi_picked())
             self.view_dropdown = gui.add_dropdown("view", options=list(SCENE_VIEWS), initial_value="ap")
+            axis0 = m.bullseye_axis_ct
+            self.axis_input = gui.add_vector3(
+                "bull's-eye axis (CT)", initial_value=(0.0, 0.0, 0.0) if axis0 is None else tuple(map(float, axis0)),
+                step=0.01, hint="the bullseye view's beam direction in the CT frame (RAS), e.g. a screw hole's axis; "
+                "0, 0, 0: the ROI's own AP axis")
             self.plan_button = gui.add_button("Plan", disabled=not names)
             self.plan_button.on_click(lambda _e: self.plan())
             self.clear_button = gui.add_button("Clear plan")
@@ -185,15 +212,32 @@ class SceneServer:
         with gui.add_folder("Warnings"):
             self.warnings_text = gui.add_markdown("")
 
+    def _guidance_state(self):
+        """(state, message): the guidance state (carmnav.guidance.Guide) from the followed tracker's newest frame
+        (the simulated one too: its noise, latency and occlusions show), else from the sliders' joints."""
+        try:
+            if getattr(self, "_tracker", None) is not None:
+                frame, now = getattr(self, "_last_frame", (None, 0.0))
+                if frame is None:
+                    return None, "STOP: no tracking data"
+                st = self.model.guidance_state(frame, now)
+            else:
+                st = self.model.guidance_state()
+        except InputError as e:  # a session plan for another device, ...
+            return None, f"No guidance: {e}"
+        return st, None if st is None else st.message
+
     def _texts(self) -> None:
-        moves = self.model.remaining_moves()
+        st, msg = self._guidance_state()
         if self.model.ghost_q is None:
             self.guidance_text.content = "No target: press Plan."
-        elif not moves:
-            self.guidance_text.content = "**At the planned pose.**"
+        elif st is None:
+            self.guidance_text.content = f"**{msg}**" if msg else "The plan has no reachable joint targets."
+        elif st.status != "move":
+            self.guidance_text.content = f"**{st.message}**"
         else:
-            self.guidance_text.content = "Remaining moves (base first):\n\n" + "\n".join(
-                f"- {mv['joint']}: {mv['delta']:+.1f}" for mv in moves)
+            self.guidance_text.content = f"**{st.message}**\n\nRemaining moves (base first):\n\n" + "\n".join(
+                f"- {mv.joint}: {mv.remaining:+.1f} {mv.unit}" for mv in st.moves if not mv.within)
         w = self.model.warnings()
         self.warnings_text.content = "\n".join(f"- {x}" for x in w) if w else "none"
 
@@ -278,6 +322,8 @@ class SceneServer:
             self.plan_button.disabled = True
             try:
                 t0 = time.perf_counter()
+                axis = np.asarray(self.axis_input.value, dtype=float)
+                self.model.bullseye_axis_ct = axis if np.linalg.norm(axis) > 1e-9 else None
                 plan = self.model.run_plan(self.view_dropdown.value)
                 self.plan_text.content = (f"{self.view_dropdown.value} of {self.model.roi_name}: mode {plan.mode}, "
                                           f"source {plan.distance_mm:.0f} mm from the ROI, tilt "
@@ -323,8 +369,10 @@ class SceneServer:
         def loop():
             prev = None
             while not self._follow_stop.wait(period_s):
-                frame = tracker.latest(time.monotonic() - t0)
+                now = time.monotonic() - t0
+                frame = tracker.latest(now)
                 with self.lock:
+                    self._last_frame = (frame, now)
                     if frame is None:
                         self.model.set_tracked(None, ["no tracker frame"])
                     else:
