@@ -21,6 +21,10 @@ from carmnav.evaluation import CASES_FOLDER, MERGED_FILE, connect, read_results,
 cloudpickle.register_pickle_by_value(cases_mod)
 
 
+
+# A dask LocalCluster of worker processes: run apart from the parallel suite (see README's test command).
+pytestmark = pytest.mark.cluster
+
 @pytest.fixture(scope="module")
 def client():
     """A LocalCluster of 2 worker processes (processes=True: it starts in about 1 s here), one thread each."""

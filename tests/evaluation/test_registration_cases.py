@@ -12,6 +12,10 @@ from carmnav.evaluation import phantom_registration_case, phantom_registration_c
 SCENE = {"phantom_spacing_mm": 2.0, "size_px": 96, "pixel_spacing_mm": 3.0}
 
 
+
+# A dask LocalCluster of worker processes: run apart from the parallel suite (see README's test command).
+pytestmark = pytest.mark.cluster
+
 def test_registration_cases_on_the_cluster_equal_a_serial_run(tmp_path):
     cases = phantom_registration_cases(2, seed=0, max_translation_mm=10.0, max_rotation_deg=5.0, **SCENE)
     batch = run_cases(phantom_registration_case, cases, tmp_path / "r", workers=2, progress=False)
