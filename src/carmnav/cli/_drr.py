@@ -6,32 +6,8 @@ from pathlib import Path
 
 import typer
 
-from carmnav.errors import GeometryError, InputError
-
-
-def _floats(text: str, n: int, what: str) -> list[float]:
-    try:
-        vals = [float(x) for x in text.replace(" ", "").split(",")]
-    except ValueError:
-        raise GeometryError(f"{what} must be {n} comma-separated numbers, got {text!r}") from None
-    if len(vals) != n:
-        raise GeometryError(f"{what} must be {n} comma-separated numbers, got {len(vals)} in {text!r}")
-    return vals
-
-
-def _size(text: str) -> tuple[int, int]:
-    """``512`` or ``ROWSxCOLS``."""
-    parts = text.lower().replace("*", "x").split("x")
-    try:
-        vals = [int(p) for p in parts]
-    except ValueError:
-        raise GeometryError(f"--size must be N or ROWSxCOLS (e.g. 512 or 480x640), got {text!r}") from None
-    if len(vals) == 1:
-        vals = vals * 2
-    if len(vals) != 2:
-        raise GeometryError(f"--size must be N or ROWSxCOLS, got {text!r}")
-    return vals[0], vals[1]
-
+from carmnav.cli._parse import floats, size_px
+from carmnav.errors import InputError
 
 #: The anatomical directions of ``--image-up``, as unit vectors of the CT frame (RAS+).
 CT_DIRECTIONS = {"right": (1.0, 0.0, 0.0), "left": (-1.0, 0.0, 0.0), "anterior": (0.0, 1.0, 0.0),
@@ -162,7 +138,7 @@ def register(app: typer.Typer) -> None:
                                        grid=grid, heel=heel, noise=noise)
         if image_up is not None and roll_deg is not None:
             raise InputError("give --image-up or --roll-deg, not both (both set the image roll)")
-        x, y, z, a, b, g = _floats(source_pose, 6, "--source-pose")
+        x, y, z, a, b, g = floats(source_pose, 6, "--source-pose")
         t_ct = np.eye(4) if tracker_from_ct is None else read_transform(tracker_from_ct, "ct", "tracker")
         roll = float(np.radians(roll_deg or 0.0))
         if image_up is not None:
@@ -172,7 +148,7 @@ def register(app: typer.Typer) -> None:
                 typer.echo(f"carmnav: warning: --image-up {image_up} is along the beam; {used} is at the top of "
                            "the image instead", err=True)
         pose = SourcePose(x, y, z, *np.radians([a, b, g]), roll=roll)
-        rows, cols = _size(size)
+        rows, cols = size_px(size)
         projector = Projector(sdd_mm, (rows, cols), (spacing_mm, spacing_mm),
                               tracker_from_source=transform_from_source_pose(pose))
         vol = load_volume(ct)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
+from carmnav.cli._parse import size_px
 from carmnav.errors import InputError
 
 
@@ -18,19 +19,6 @@ def _parse_xyz(text: str, what: str) -> list[float]:
     if len(vals) != 3 or not np.all(np.isfinite(vals)):
         raise InputError(f"{what} must be x,y,z in mm (tracker frame), got {text!r}")
     return vals
-
-
-def _parse_size(text: str) -> tuple[int, int]:
-    """``256`` or ``ROWSxCOLS`` (as ``carmnav drr --size``)."""
-    try:
-        vals = [int(p) for p in text.lower().replace("*", "x").split("x")]
-    except ValueError:
-        vals = []
-    if len(vals) == 1:
-        vals = vals * 2
-    if len(vals) != 2 or min(vals) < 1:
-        raise InputError(f"--size must be N or ROWSxCOLS pixels (e.g. 256 or 480x640), got {text!r}")
-    return vals[0], vals[1]
 
 
 def _check_choice(value: str, choices, option: str) -> str:
@@ -118,7 +106,7 @@ def register(app: typer.Typer) -> None:
         _check_choice(reach, ("mobile", "fixed", "none"), "--reach")
         _check_choice(surface_frame, ("tracker", "ct"), "--surface-frame")
         fig_format = _figure_format(figure) if figure else None
-        rows_cols = _parse_size(size)
+        rows_cols = size_px(size)
         ct_path = Path(ct)
         lab_path = labels or ct_path.parent / "labels.nii.gz"
         if not lab_path.exists():

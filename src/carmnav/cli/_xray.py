@@ -7,17 +7,8 @@ from pathlib import Path
 
 import typer
 
+from carmnav.cli._parse import floats
 from carmnav.errors import InputError
-
-
-def _two_floats(text: str, what: str) -> tuple[float, float]:
-    try:
-        vals = [float(x) for x in text.replace(" ", "").split(",")]
-    except ValueError:
-        raise InputError(f"{what} must be two comma-separated numbers, got {text!r}") from None
-    if len(vals) != 2:
-        raise InputError(f"{what} must be two comma-separated numbers, got {text!r}")
-    return vals[0], vals[1]
 
 
 def register(app: typer.Typer) -> None:
@@ -52,7 +43,7 @@ def register(app: typer.Typer) -> None:
         if not (np.isfinite(pitch_mm) and pitch_mm > 0):
             raise InputError(f"--pitch-mm must be positive, got {pitch_mm}")
         ensure_folder(out.parent, "folder of the output", create=False)
-        sx, sy = _two_floats(shift_mm, "--shift-mm")
+        sx, sy = floats(shift_mm, 2, "--shift-mm")
         proj = Projector(1000.0, (size, size), (spacing_mm, spacing_mm), tracker_from_source=np.eye(4))
         radius = 0.5 * size * spacing_mm
         dist = IIDistortion(k1=k1, k2=k2, twist_rad=float(np.radians(twist_deg)), shift_mm=(sx, sy),
