@@ -26,3 +26,20 @@ def numpy_case(*, seed: int) -> dict:
     """Returns NumPy scalars, an array and a NaN (stored as plain JSON: numbers, a list, null)."""
     rng = np.random.default_rng(seed)
     return {"x": rng.standard_normal(), "v": rng.integers(0, 9, 3), "n": np.int64(seed), "bad": np.nan}
+
+
+def sleepy_case(*, seed: int, sleep_s: float = 0.0) -> dict:
+    """Sleeps ``sleep_s`` seconds (a hung case when long), then returns the seed."""
+    import time
+
+    time.sleep(sleep_s)
+    return {"seed": seed}
+
+
+def dying_case(*, seed: int, die: bool = False) -> dict:
+    """Ends its worker process at once when ``die`` (as a segfault or the OOM killer would), else returns the seed."""
+    import os
+
+    if die:
+        os._exit(3)
+    return {"seed": seed}

@@ -162,3 +162,34 @@ def test_numpy_results_are_stored_as_plain_json(client, tmp_path):
                                     "bad": None}
     line = json.loads((tmp_path / "r" / MERGED_FILE).read_text())
     assert line["result"]["bad"] is None and line["status"] == "ok"
+
+
+def test_a_hung_case_times_out_and_the_rest_complete(tmp_path):
+    """A case that runs far past ``case_timeout_s`` is recorded failed, its worker restarted, the others done."""
+    import time
+
+    from _evaluation_cases import sleepy_case
+
+    cases = {"hung": {"seed": 0, "sleep_s": 120.0}, **{f"q{k}": {"seed": k, "sleep_s": 0.05} for k in range(4)}}
+    t0 = time.perf_counter()
+    batch = run_cases(sleepy_case, cases, tmp_path / "r", workers=2, case_timeout_s=3.0, progress=False)
+    wall = time.perf_counter() - t0
+    assert [r.case_id for r in batch.failed] == ["hung"]
+    assert batch.failed[0].error.startswith("CaseTimeout")
+    assert batch.results() == {f"q{k}": {"seed": k} for k in range(4)}
+    assert wall < 100.0  # far less than the hung case's 120 s: the batch did not wait for it
+    assert json.loads((tmp_path / "r" / CASES_FOLDER / "hung.json").read_text())["status"] == "failed"
+
+
+def test_a_worker_that_dies_fails_only_its_case(tmp_path):
+    from _evaluation_cases import dying_case
+
+    cases = {"dies": {"seed": 0, "die": True}, **{f"ok{k}": {"seed": k} for k in range(3)}}
+    batch = run_cases(dying_case, cases, tmp_path / "r", workers=2, case_timeout_s=60.0, progress=False)
+    assert [r.case_id for r in batch.failed] == ["dies"]
+    assert batch.results() == {f"ok{k}": {"seed": k} for k in range(3)}
+
+
+def test_a_bad_case_timeout_is_an_input_error(tmp_path):
+    with pytest.raises(InputError, match="case_timeout_s"):
+        run_cases(monte_carlo_case, _cases(1), tmp_path / "r", case_timeout_s=-1.0, progress=False)

@@ -12,6 +12,20 @@ NAME = "planning"
 ROI = "vertebrae_L3"
 
 
+def _environment(ph, room, t_base, table, hand):
+    """The C-arm's obstacles for the path check (the table, the skin where the phantom truly lies, the hand), or
+    None without python-fcl (the ``motion`` extra): then the plan checks the goal pose only."""
+    try:
+        from carmnav.motion import Environment, hand_obstacle, mesh_obstacle, table_obstacle
+
+        mesh = ph.skin_mesh()
+        return Environment(t_base, [table_obstacle(table), mesh_obstacle("skin", mesh.vertices, mesh.faces,
+                                                                         room.tracker_from_ct),
+                                    hand_obstacle(hand, 0)])
+    except ImportError:
+        return None
+
+
 def run(ctx: DemoContext) -> StageResult:
     from carmnav.ct import roi
     from carmnav.drr import render
@@ -39,9 +53,10 @@ def run(ctx: DemoContext) -> StageResult:
     c_tr = apply(t_ct, centre)
     # the surgeon's hand and forearm above the back, reaching towards the ROI
     hand = Hand(c_tr + [40, 90, 135], c_tr + [200, 300, 215], radius_mm=40, name="right hand")
-    common = dict(hands=[hand], surface_points_mm=pts, surface_normals=nrm,
-                  table=Table(room.table_min_mm, room.table_max_mm), near_mm=300.0, far_mm=450.0, device=device,
-                  tracker_from_base=t_base, current_q=device.home)
+    table = Table(room.table_min_mm, room.table_max_mm)
+    common = dict(hands=[hand], surface_points_mm=pts, surface_normals=nrm, table=table, near_mm=300.0,
+                  far_mm=450.0, device=device, tracker_from_base=t_base, current_q=device.home,
+                  environment=_environment(ph, room, t_base, table, hand))
     req = request_for_roi(ph.labels, ROI, t_ct, device.projector(np.eye(4)), view="ap", **common)
     # the Arcadis Varic images through a round image intensifier: a circular cone. The first call compiles the
     # kinematics kernels (numba JIT): it is timed on its own and the plans shown are the warm calls after it.
@@ -72,7 +87,8 @@ def run(ctx: DemoContext) -> StageResult:
         **{m: {"mode": p.mode, "distance_mm": p.distance_mm, "tilt_deg": float(np.degrees(p.tilt_rad)),
                "cost": p.cost["total"], "hand_clearance_mm": p.clearances_mm["hand_0"], "time_s": p.time_s,
                "fixed_base_reachable": p.joints_fixed_base["reachable"],
-               "mobile_base_reachable": p.joints_mobile_base["reachable"]} for m, p in plans.items()},
+               "mobile_base_reachable": p.joints_mobile_base["reachable"], "motion": p.motion}
+          for m, p in plans.items()},
     }
     if unc is not None:
         results["uncertainty"] = {"roi_shift_px_95": unc["roi_shift_px_95"],
@@ -88,6 +104,11 @@ def run(ctx: DemoContext) -> StageResult:
         table[f"{m}: time (ms, warm)"] = round(1000 * p.time_s, 1)
     table["first planning call, with JIT compilation (ms)"] = round(1000 * cold_s, 1)
     table["optimal: moves (mobile base, base first)"] = moves
+    if best.motion is not None:
+        m = best.motion
+        table["optimal: collision-free path (mobile base, sampled every 10 mm of C-arm motion)"] = (
+            f"{'clear' if m['clear'] else 'blocked'}: order {', '.join(m['order'] or [])}; closest "
+            f"{m['closest']} {m['min_distance_mm']:.1f} mm (>= {m['guaranteed_mm']:.1f} mm between samples)")
     if unc is not None:
         label = "" if calibrated else " (uncalibrated: registration's covariance as reported)"
         table[f"predicted ROI shift, 95 % radius (px){label}"] = round(unc["roi_shift_px_95"], 2)
@@ -96,7 +117,9 @@ def run(ctx: DemoContext) -> StageResult:
         text=(f"AP view of {ROI}: beam through its centre along its anatomical AP axis, source distance in [300, "
               "450] mm, head at the top of the image, the surgeon's hand and forearm (a 40 mm capsule) at least 20 mm "
               "outside the X-ray cone (circular: an image intensifier), the "
-              "tube and detector housings clear of the skin and the table, reachable by the Arcadis Varic model. "
+              "tube and detector housings clear of the skin and the table, reachable by the Arcadis Varic model "
+              "along a base-first joint path that keeps every C-arm part 20 mm from the table, the skin and the "
+              "hand (carmnav.motion, when python-fcl is installed). "
               "The paper's Algorithm 1 and the default constrained optimisation, side by side. Times are warm "
               "calls, after one first call that includes the JIT compilation of the kinematics (shown apart)."
               + ("" if unc is None or calibrated else " The predicted ROI shift propagates registration's "

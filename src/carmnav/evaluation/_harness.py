@@ -12,6 +12,8 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from carmnav._atomic import atomic_write, ensure_folder
 from carmnav.errors import InputError
 from carmnav.io import to_jsonable
@@ -172,7 +174,7 @@ def connect(scheduler: str = "local", *, workers: int = 2, processes: bool = Tru
 
 def run_cases(case_fn, cases, folder, *, scheduler: str = "local", workers: int = 2, processes: bool = True,
               threads_per_worker: int = 1, client=None, retry_failed: bool = True, progress: bool = True,
-              timeout_s: float = 10.0) -> BatchResult:
+              timeout_s: float = 10.0, case_timeout_s: float | None = None) -> BatchResult:
     """Run ``case_fn(**params)`` for every ``(case_id, params)`` of ``cases`` on dask.distributed.
 
     case_fn : a picklable function (module level) returning a JSON-able dict; it runs on the workers.
@@ -183,9 +185,14 @@ def run_cases(case_fn, cases, folder, *, scheduler: str = "local", workers: int 
         JSON line per case, in input order.
     scheduler, workers, processes, threads_per_worker, timeout_s : see :func:`connect`; ``client`` an existing
         distributed Client to use instead (not closed).
+    case_timeout_s : a case still running this many seconds after it was handed to a worker is recorded as
+        failed ("CaseTimeout: ...") and its worker restarted where the cluster has nannies (processes), so a
+        hung case cannot stall the batch; None (default) waits for every case.
     A case that raises is recorded as failed with its error; the others go on.
     """
     t0 = time.perf_counter()
+    if case_timeout_s is not None and not (np.isfinite(case_timeout_s) and case_timeout_s > 0):
+        raise InputError(f"case_timeout_s must be a positive number of seconds or None, got {case_timeout_s}")
     if client is None:
         _check_scheduler(scheduler)
     items = _normalise_cases(cases)
@@ -208,7 +215,7 @@ def run_cases(case_fn, cases, folder, *, scheduler: str = "local", workers: int 
                                       threads_per_worker=threads_per_worker, timeout_s=timeout_s)
         try:
             n_workers = len(client.scheduler_info().get("workers", {}))
-            _map(client, case_fn, todo, folder, records, progress)
+            _map(client, case_fn, todo, folder, records, progress, case_timeout_s)
         finally:
             if own:
                 client.close()
@@ -227,39 +234,73 @@ def _threads(client) -> int:
     return max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
 
 
-def _map(client, case_fn, todo, folder: Path, records: dict, progress: bool) -> None:
+_POLL_S = 0.5  # how often the client looks at the clock while cases run (only with a case timeout)
+
+
+def _map(client, case_fn, todo, folder: Path, records: dict, progress: bool, case_timeout_s=None) -> None:
     """Keep one case per worker thread in flight (so a worker that dies takes only the case it ran, and workers
-    that join later get cases too); write each record as its future completes (a lost worker: the case fails)."""
-    from distributed import as_completed
+    that join later get cases too); write each record as its future completes (a lost worker: the case fails);
+    with ``case_timeout_s``, a case running longer fails and its worker is restarted."""
+    from distributed import wait
 
     pending = list(reversed(todo))
-    futures = {}
-    done = as_completed()
+    futures = {}  # future -> (case id, params, time handed out)
 
     def submit_more():
         while pending and len(futures) < _threads(client):
             c, p = pending.pop()
             fut = client.submit(_run_one, case_fn, c, p, key=f"carmnav-case-{uuid.uuid4().hex}", pure=False)
-            futures[fut] = (c, p)
-            done.add(fut)
+            futures[fut] = (c, p, time.monotonic())
+
+    def finish(c, rec):
+        _write_record(folder, rec)
+        records[c] = CaseRecord.from_dict(rec)
+        if bar is not None:
+            bar.advance(rec["status"] == "ok")
 
     bar = _progress(len(todo)) if progress else None
     try:
         submit_more()
-        for fut in done:
-            c, p = futures.pop(fut)
+        while futures:
             try:
-                rec = fut.result()
-            except Exception as e:  # noqa: BLE001 - e.g. KilledWorker: the worker died running this case
-                rec = CaseRecord(c, "failed", p, None, f"{type(e).__name__}: {e}", None).to_dict()
-            _write_record(folder, rec)
-            records[c] = CaseRecord.from_dict(rec)
-            if bar is not None:
-                bar.advance(rec["status"] == "ok")
+                finished = wait(list(futures), timeout=_POLL_S if case_timeout_s else None,
+                                return_when="FIRST_COMPLETED").done
+            except TimeoutError:
+                finished = set()
+            for fut in finished:
+                c, p, _ = futures.pop(fut)
+                try:
+                    rec = fut.result()
+                except Exception as e:  # noqa: BLE001 - e.g. KilledWorker: the worker died running this case
+                    rec = CaseRecord(c, "failed", p, None, f"{type(e).__name__}: {e}", None).to_dict()
+                finish(c, rec)
+            if case_timeout_s:
+                now = time.monotonic()
+                late = [f for f, (_, _, t) in futures.items() if now - t > case_timeout_s]
+                if late:
+                    _drop_late(client, late)
+                for fut in late:
+                    c, p, t = futures.pop(fut)
+                    finish(c, CaseRecord(c, "failed", p, None, f"CaseTimeout: still running after "
+                                         f"{now - t:.1f} s (case_timeout_s {case_timeout_s:g})", None,
+                                         now - t).to_dict())
             submit_more()
     finally:
         if bar is not None:
             bar.close()
+
+
+def _drop_late(client, late) -> None:
+    """Cancel the futures of cases past their timeout and restart the workers running them (a thread cannot be
+    stopped; a worker without a nanny cannot be restarted and keeps the case's thread until it returns)."""
+    keys = {f.key for f in late}
+    busy = [w for w, ks in client.processing().items() if keys & set(ks)]
+    client.cancel(late, force=True)
+    if busy:
+        try:
+            client.restart_workers(busy, raise_for_error=False)
+        except Exception:  # noqa: BLE001 - no nanny (threads) or already gone: the cancel above is all there is
+            pass
 
 
 class _progress:

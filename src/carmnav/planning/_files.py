@@ -35,6 +35,8 @@ def plan_inputs(request, method: str, cone: str) -> dict:
         "weights": dict(request.weights),
         "device": None if request.device is None else request.device.name,
         "reach": request.reach if request.device is not None else "none",
+        "path_checked": request.environment is not None,
+        "path_margin_mm": float(request.path_margin_mm),
     }
 
 
@@ -66,6 +68,8 @@ def plan_to_dict(plan, uncertainty: dict | None = None, inputs: dict | None = No
         "time_s": plan.time_s,
         "inputs": recorded,
     }
+    if getattr(plan, "motion", None) is not None:
+        out["motion"] = plan.motion
     if uncertainty is not None:
         out["uncertainty"] = uncertainty
     return out

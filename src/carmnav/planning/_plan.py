@@ -46,6 +46,8 @@ class Plan:
     inputs : what was asked (:func:`carmnav.planning.plan_inputs`: method, cone, [near, far], margins, hands...),
         written to the plan file.
     joints_fixed_base, joints_mobile_base : IK results (carmnav.kinematics) or None without a device.
+    motion : with a motion environment in the request, the collision-free path to the joint targets of the
+        request's reach (:func:`carmnav.planning._joints.motion_summary`: order, clearance); else None.
     trace : evaluated candidates for figures: arrays "distance", "tilt", "feasible", "source".
     """
 
@@ -67,6 +69,7 @@ class Plan:
     trace: dict = field(default_factory=dict)
     cone: str = "rectangular"
     inputs: dict = field(default_factory=dict)
+    motion: dict | None = None
 
 
 def _hard_constraints(ws: PlanWorkspace, cand: Candidates, need_collisions: bool = True, exact: bool = False):
@@ -93,6 +96,13 @@ def _unreachable_error(ws: PlanWorkspace) -> PlanningError:
     res = _ik(request, make_transform(far.rotation[0], far.source[0]), request.reach)
     fix = ("let the base move (reach=mobile), change [near, far] or the view" if request.reach == "fixed" else
            "stand the base elsewhere (tracker_from_base), change [near, far] or the view")
+    if ws.blocked_paths:
+        why = next(iter(ws.blocked_paths.values()))
+        return PlanningError(
+            f"no collision-free path takes the {request.device.name} ({request.reach} base) from its current "
+            f"joints to the poses that satisfy the other constraints ({len(ws.blocked_paths)} of "
+            f"{len(ws.unreachable)} rejected candidates reachable but blocked; e.g. {why}): move the obstacles "
+            f"(hands) or the C-arm's start, lower path_margin_mm, or {fix}")
     return PlanningError(
         f"the {request.device.name} cannot reach the poses that satisfy the other constraints with a "
         f"{request.reach} base ({len(ws.unreachable)} candidates rejected as unreachable; at the far point on the "

@@ -94,6 +94,11 @@ class PlanRequest:
     device, current_q, tracker_from_base : the C-arm (a carmnav.kinematics Device), its joints now (default: home)
         and where its base frame 0 is in the tracker, for reachability and joint targets; optional.
     reach : which kinematics must reach the pose: "mobile" (8 joints, default), "fixed" (base stays) or "none".
+    environment : a :class:`carmnav.motion.Environment` (the C-arm's obstacles: table, patient surface, hands),
+        or None. When given (with a device), a pose counts as reachable only when a base-first joint order moves
+        the C-arm from ``current_q`` to its joint targets keeping ``path_margin_mm`` along the whole path
+        (:func:`carmnav.motion.plan_order`, sampled every ``path_step_mm`` of C-arm motion); the plan records
+        that order (``Plan.motion``).
     """
 
     roi_centre_mm: np.ndarray
@@ -118,6 +123,9 @@ class PlanRequest:
     current_q: np.ndarray | None = None
     tracker_from_base: np.ndarray | None = None
     reach: str = "mobile"
+    environment: object = None
+    path_margin_mm: float = 20.0
+    path_step_mm: float = 10.0
 
     def __post_init__(self):
         object.__setattr__(self, "roi_centre_mm", _vec3(self.roi_centre_mm, "ROI centre"))
@@ -145,6 +153,7 @@ class PlanRequest:
         object.__setattr__(self, "hands", tuple(self.hands))
         if self.reach not in ("mobile", "fixed", "none"):
             raise PlanningError(f"reach must be 'mobile', 'fixed' or 'none', got {self.reach!r}")
+        self._check_environment()
         if self.surface_points_mm is not None:
             pts = np.asarray(self.surface_points_mm, dtype=float).reshape(-1, 3)
             object.__setattr__(self, "surface_points_mm", pts)
@@ -153,3 +162,18 @@ class PlanRequest:
                 if nrm.shape != pts.shape:
                     raise PlanningError("surface normals must match the surface points one to one")
                 object.__setattr__(self, "surface_normals", nrm)
+
+    def _check_environment(self) -> None:
+        if self.environment is None:
+            return
+        if self.device is None or self.reach == "none" or self.tracker_from_base is None:
+            raise PlanningError("a motion environment was given without a device, its tracker_from_base and a "
+                                "reach ('fixed' or 'mobile'): the path to a pose needs the C-arm's joints")
+        if not np.allclose(np.asarray(self.environment.tracker_from_base, float),
+                           np.asarray(self.tracker_from_base, float), atol=1e-6):
+            raise PlanningError("the motion environment stands the C-arm's base elsewhere than the request's "
+                                "tracker_from_base; build both from the same base pose")
+        for name in ("path_margin_mm", "path_step_mm"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0) or (name == "path_step_mm" and v <= 0):
+                raise PlanningError(f"{name} must be a positive number of mm, got {v}")

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from carmnav.geometry import make_transform
-from carmnav.planning._joints import reachable
+from carmnav.planning._joints import reach_check
 
 __all__ = ["MAX_IK_REJECTIONS", "PlanWorkspace", "ReachSearch", "Unreachable"]
 
@@ -36,6 +36,7 @@ class PlanWorkspace:
     reach_memo : beam key -> whether the device reaches it (a pure function of the request, shared by the
         searches of this call to save IK solves).
     unreachable : every candidate key found unreachable during the call (for the error message).
+    blocked_paths : candidate key -> why no collision-free path reaches it (with a motion environment).
     """
 
     def __init__(self, request, cone):
@@ -43,6 +44,7 @@ class PlanWorkspace:
         self.cone = cone
         self.reach_memo: dict[tuple, bool] = {}
         self.unreachable: set[tuple] = set()
+        self.blocked_paths: dict[tuple, str] = {}
         self._surface_tree = None
 
     @property
@@ -73,7 +75,10 @@ class PlanWorkspace:
         if len(search.unreachable) >= MAX_IK_REJECTIONS:
             raise Unreachable
         if key not in self.reach_memo:
-            self.reach_memo[key] = reachable(request, make_transform(one.rotation[0], one.source[0]))
+            why = reach_check(request, make_transform(one.rotation[0], one.source[0]))
+            self.reach_memo[key] = why is None
+            if why is not None and why.startswith("path: "):
+                self.blocked_paths[key] = why[len("path: "):]
         if not self.reach_memo[key]:
             search.unreachable.add(key)
             self.unreachable.add(key)
