@@ -67,6 +67,8 @@ def test_port_in_use_names_the_next_free_port(capsys):
     (["--demo", "--port", "70000"], ["--port", "70000"]),
     (["--demo", "--serve-s", "-1"], ["--serve-s"]),
     (["--demo", "--tracker", "optitrack"], ["--tracker", "optitrack"]),
+    (["--demo", "--tracker", "igtl://127.0.0.1:99999"], ["igtl://HOST:PORT", "99999"]),
+    (["--demo", "--tracker", "igtl://127.0.0.1:18944", "--snapshot", "s.png"], ["--snapshot", "igtl"]),
     (["--demo", "--plan-view", "bullseye", "--bullseye-axis", "0,0"], ["--bullseye-axis", "0,0"]),
     (["--demo", "--plan-view", "bullseye", "--bullseye-axis", "0,0,0"], ["--bullseye-axis", "non-zero"]),
     (["--demo", "--bullseye-axis", "up"], ["--bullseye-axis", "'up'"]),

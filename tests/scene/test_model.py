@@ -205,10 +205,53 @@ def test_plan_without_labels_is_a_clear_error(bare):
         bare.set_roi("vertebrae_L3")
 
 
-def test_xray_is_darker_where_the_drr_is_larger(demo_model):
-    li = demo_model.preview(16)
-    x = demo_model.xray(16, seed=1)
-    disc = li > 0
-    assert x.shape == li.shape and np.all(x[~disc] == 0)
-    # Beer-Lambert: I = I0 exp(-DRR) (plus noise and a smooth scatter): the log of the exposure follows the DRR
-    assert np.corrcoef(np.log(x[disc]), li[disc])[0, 1] < -0.95
+def _disc(proj) -> np.ndarray:
+    """Pixels whose centre lies within half the shorter detector side of the principal point (the intensifier's
+    disc), from the projector's pixel geometry."""
+    rows, cols = proj.size_px
+    sr, sc = proj.pixel_spacing_mm
+    cu, cv = proj.principal_point_px
+    u, v = np.meshgrid(np.arange(cols), np.arange(rows))
+    return np.hypot((u - cu) * sc, (v - cv) * sr) <= 0.5 * min(rows * sr, cols * sc)
+
+
+def test_xray_is_carmnav_xray_at_the_live_pose(demo_model, phantom_coarse):
+    from carmnav import xray
+
+    demo_model.set_joint(7, np.radians(5.0))
+    shot = demo_model.xray(8, seed=3)  # 1.8 mm pixels: the flat field (about 125 k DU) saturates, the body not
+    # the independent call: carmnav.xray from the phantom's HU volume (decomposed again), the projector posed by
+    # the compiled FK of the joints, the model written out here
+    dev = demo_model.device
+    proj = dev.projector(demo_model.tracker_from_base @ dev.fk(demo_model.q)).downsampled(8)
+    model = xray.PhysicsModel(spectrum=xray.tube_spectrum(80.0, filter_mm_al=3.0), mas=1.0, detector="ii")
+    ref = xray.simulate_physics(phantom_coarse.volume, demo_model.tracker_from_ct, proj, model, rng=3,
+                                materials=("soft_tissue", "bone"))
+    disc = _disc(proj)
+    assert shot.log.shape == ref.log.shape == tuple(proj.size_px)
+    assert np.array_equal(shot.log[disc], ref.log[disc]) and np.array_equal(shot.intensity[disc],
+                                                                            ref.intensity[disc])
+    assert np.all(shot.log[~disc] == 0) and np.all(shot.intensity[~disc] == 0)
+    assert shot.log[disc].std() > 0.1  # an image of the body, not a flat field
+
+
+def test_xray_has_beam_hardening_and_scatter_unlike_the_drr(demo_model):
+    from carmnav import xray
+
+    demo_model.physics = xray.PhysicsModel(detector="ii", noise=False)
+    shot = demo_model.xray(16)
+    li = demo_model.preview(16)  # the monochromatic line integral at the same pose
+    disc = li > 0.05
+    # scatter behind the grid is present everywhere in the field
+    assert np.all(shot.scatter[disc] > 0) and float(np.median(shot.spr[disc])) > 0.01
+    # beam hardening: the primary's attenuation per cm of water-equivalent path (-log(P / flat) / t_water, t at
+    # the spectrum's mean energy) falls as the path grows; a monochromatic beam (the DRR) keeps it constant
+    ok = disc & (shot.primary > 0) & (shot.water_cm > 1.0)
+    t = shot.water_cm[ok]
+    mu_eff = -np.log(shot.primary[ok] / shot.flat[ok]) / t
+    thin, thick = mu_eff[t <= np.quantile(t, 0.25)], mu_eff[t >= np.quantile(t, 0.75)]
+    assert thick.mean() < 0.97 * thin.mean(), (thin.mean(), thick.mean())
+    # so the log image is no affine function of the DRR: the best line leaves a residual far above float noise
+    fit = np.polyfit(li[disc], shot.log[disc], 1)
+    resid = shot.log[disc] - np.polyval(fit, li[disc])
+    assert np.sqrt(np.mean(resid**2)) > 0.01 * np.ptp(shot.log[disc])

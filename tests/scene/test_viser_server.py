@@ -91,9 +91,7 @@ def test_plan_shows_the_ghost_and_the_moves(server):
     assert not server.frames["ghost/source"].visible and "No target" in server.guidance_text.content
 
 
-def test_xray_button_and_roi_picker(server):
-    server._xray()
-    assert server.preview_handle.label.startswith("simulated X-ray")
+def test_roi_picker(server):
     hi_l3 = server.model.parts["roi"].vertices_mm.max(axis=0)[2]
     server.roi_dropdown.value = "vertebrae_L1"
     server._roi_picked()
@@ -126,3 +124,13 @@ def test_the_tracked_carm_follows_a_simulated_tracker(server):
     fr = m.frames()
     assert np.allclose(fr["tracked/source"], m.tracker_from_source(m.tracked_q), atol=1e-6)
     assert server.frames["tracked/source"].visible and m.status()["tracked"]
+
+
+def test_xray_button_shows_the_physics_exposure(server):
+    assert "physical" in server.xray_button.label
+    server._xray()  # what its click calls
+    shot = server.model.xray(server.full_factor)  # the model's physics exposure at the same pose and seed
+    assert server.xray_updates == 1 and np.array_equal(server.xray_image, shot.log)
+    assert "kVp" in server.preview_handle.label and "scatter" in server.preview_handle.label
+    shown = np.asarray(server.preview_handle.image)[..., 0].astype(float)
+    assert shown.shape == (256, 256) and shown.std() > 10  # the log image, not a flat field

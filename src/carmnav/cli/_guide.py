@@ -21,6 +21,8 @@ def _state_record(state) -> dict:
         "next_move": None if state.next_move is None else {"joint": state.next_move.joint,
                                                            "remaining": state.next_move.remaining,
                                                            "unit": state.next_move.unit},
+        "moves": [{"joint": m.joint, "remaining": m.remaining, "unit": m.unit, "within": m.within}
+                  for m in (state.moves or ())],
         "source_error_mm": state.source_error_mm, "beam_error_deg": state.beam_error_deg,
         "update_ms": 1000.0 * state.update_s,
     }
@@ -62,6 +64,12 @@ def _register_guide(app: typer.Typer) -> None:
                                         "Ctrl-C)."),
         preview: Path = typer.Option(None, help="X-ray file (JSON with its geometry, e.g. carmnav drr --out "
                                      "p.npy writes p.json): sent as the PreviewDRR IMAGE with --tracker igtl://."),
+        path_check: bool = typer.Option(True, "--path-check/--no-path-check", help="Move the joints in a "
+                                        "base-first order that keeps the C-arm clear of the obstacles along the "
+                                        "whole path (carmnav.motion; needs python-fcl)."),
+        session: Path = typer.Option(None, help="Session folder (carmnav view --session) whose table, skin and "
+                                     "hands are the obstacles; default the plan's table and hands."),
+        margin_mm: float = typer.Option(20.0, help="Clearance the path keeps (mm), with --path-check."),
     ) -> None:
         """Guide the C-arm to a plan: per joint the remaining move, base first; stops on stale tracking."""
         from carmnav.guidance import Guide, SimulatedOperator, format_state, simulate_guidance, target_from_plan
@@ -106,7 +114,8 @@ def _register_guide(app: typer.Typer) -> None:
             from carmnav.io import read_xray
 
             xray = read_xray(preview)
-        g = Guide(target, device, max_age_s=max_age_s)
+        order = _move_order(p, device, target, q0, tracker, path_check, session, margin_mm)
+        g = Guide(target, device, max_age_s=max_age_s, order=order)
         records = []
         if tracker == "sim":
             t0 = 0.0 if steps else time.monotonic()
@@ -145,6 +154,60 @@ def _register_guide(app: typer.Typer) -> None:
                 write_json(log, {"plan": str(plan), "base": base, "tracker": tracker, "states": records})
         if final is None or final.status != "done":
             raise typer.Exit(1)
+
+
+def _plan_environment(plan: dict, tracker_from_base):
+    """The obstacles a plan file records (its table box and hands, tracker frame) around its C-arm base."""
+    from carmnav.motion import Environment, hand_obstacle, table_obstacle
+    from carmnav.planning import Hand, Table
+
+    inputs = plan.get("inputs") or {}
+    obs = []
+    if inputs.get("table"):
+        obs.append(table_obstacle(Table(inputs["table"]["min_mm"], inputs["table"]["max_mm"])))
+    for i, h in enumerate(inputs.get("hands") or []):
+        obs.append(hand_obstacle(Hand(h["p0_mm"], h.get("p1_mm"), float(h.get("radius_mm", 0.0)),
+                                      h.get("name", f"hand {i}")), i))
+    return Environment(tracker_from_base, obs)
+
+
+def _move_order(plan, device, target, q0, tracker, path_check, session, margin_mm):
+    """The joint order guidance shows: base first, then the arm in an order whose one-joint-at-a-time path from
+    the start keeps ``margin_mm`` (carmnav.motion.plan_order). With a live tracker the start is not known here:
+    the plan's own collision-free order (plan.json "motion", from the planner's start) or base first, said so."""
+    from carmnav.guidance import BASE_FIRST_ORDER
+    from carmnav.kinematics import JOINT_NAMES
+
+    if not path_check:
+        return BASE_FIRST_ORDER
+    if tracker != "sim":
+        m = plan.get("motion") or {}
+        if m.get("order") and m.get("base") == target.base:
+            typer.echo("order: the plan's collision-free order from the planner's start joints (the live start "
+                       "is not known before the first frame)", err=True)
+            return tuple(JOINT_NAMES.index(n) for n in m["order"])
+        typer.echo("order: base first, then the arm in chain order (the plan records no collision-free order; "
+                   "the path is not checked)", err=True)
+        return BASE_FIRST_ORDER
+    try:
+        from carmnav.motion import environment_from_scene, plan_order
+
+        if session is not None:
+            from carmnav.scene import load_session
+
+            env = environment_from_scene(load_session(session, device=device))
+        else:
+            env = _plan_environment(plan, target.tracker_from_base)
+        found = plan_order(device, q0, target.q, env, margin_mm=_positive(margin_mm, "--margin-mm"))
+    except ImportError:
+        typer.echo("order: base first (python-fcl is not installed: pip install 'carmnav[motion]' to check the "
+                   "path)", err=True)
+        return BASE_FIRST_ORDER
+    if found.order is None:
+        typer.echo(f"carmnav: no collision-free path to the plan: {found.reason}; nothing was moved. Move the "
+                   "obstacle or the C-arm's start, or lower --margin-mm", err=True)
+        raise typer.Exit(1)
+    return found.order
 
 
 def _live(g, trk, op, timeout_s, records):

@@ -30,7 +30,9 @@ def register(app: typer.Typer) -> None:
                                                              "until Ctrl-C)."),
         seed: int = typer.Option(0, help="Phantom seed of --demo."),
         tracker: str = typer.Option(None, help="'sim': a simulated tracker (carmnav.tracking) reads the C-arm, "
-                                               "which follows the sliders; shown as the green tracked C-arm."),
+                                               "which follows the sliders; 'igtl://HOST:PORT': connect to an "
+                                               "OpenIGTLink server (PLUS, Slicer) streaming the CartToTracker and "
+                                               "HousingToTracker TRANSFORMs. Shown as the green tracked C-arm."),
     ) -> None:
         """Show the scene: the C-arm posed by its joints, the X-ray cone, the CT's skin and bone, the ROI, the
         hands, the table, the planned ghost; joint sliders, a DRR preview, ROI and view pickers, a Plan button."""
@@ -41,8 +43,15 @@ def register(app: typer.Typer) -> None:
         if plan is not None and plan not in SCENE_VIEWS:
             raise InputError(f"--plan-view must be one of {', '.join(SCENE_VIEWS)}, got {plan!r}")
         axis = None if bullseye_axis is None else _axis(bullseye_axis)
-        if tracker not in (None, "sim"):
-            raise InputError(f"--tracker must be 'sim' (the simulated tracker), got {tracker!r}")
+        live = None
+        if tracker is not None and tracker != "sim":
+            if not tracker.startswith("igtl://"):
+                raise InputError(f"--tracker must be sim or igtl://HOST:PORT (an OpenIGTLink server), got {tracker!r}")
+            if snapshot is not None:
+                raise InputError("--tracker igtl://... needs the server; it cannot be used with --snapshot")
+            from carmnav.tracking.igtl_source import parse_url
+
+            live = parse_url(tracker)  # checked now; connected once the scene is served
         if serve_s < 0:
             raise InputError(f"--serve-s must be >= 0 seconds, got {serve_s}")
         fmt = None
@@ -92,6 +101,12 @@ def register(app: typer.Typer) -> None:
             from carmnav.tracking import SimulatedTracker
 
             server.follow(SimulatedTracker(model.device, model.tracker_from_base, model.q, seed=seed), drive=True)
+        elif live is not None:
+            from carmnav.tracking.igtl_source import IGTLClientTracker
+
+            live = IGTLClientTracker(*live)
+            server.follow(live)
+            typer.echo(f"following the C-arm from the OpenIGTLink server {tracker} (reconnecting when lost)")
         typer.echo(f"serving the scene at {server.url} (ready in {time.perf_counter() - t0:.1f} s; "
                    + ("Ctrl-C to stop)" if serve_s == 0 else f"for {serve_s:g} s)"))
         try:
@@ -102,6 +117,8 @@ def register(app: typer.Typer) -> None:
             pass
         finally:
             server.stop()
+            if live is not None:
+                live.close()
 
 
 def _axis(text: str):

@@ -58,7 +58,8 @@ def scene_from_ct(device, tracker_from_base, q=None, *, volume=None, labels=None
 
         t_ct = np.asarray(tracker_from_ct, dtype=float)
         skin = skin_mesh if skin_mesh is not None else isosurface(volume, SKIN_HU, step=mesh_step)
-        model = SceneModel(**kw, tracker_from_ct=t_ct, drr_volume=prepare(volume), labels=labels)
+        model = SceneModel(**kw, tracker_from_ct=t_ct, drr_volume=prepare(volume), labels=labels,
+                           ct_volume=volume)
         if appearance_mesh is None:
             model.add_mesh("skin", skin, "ct", "skin", opacity=0.35)
         try:

@@ -75,12 +75,18 @@ class SceneModel:
     hands : list of :class:`carmnav.planning.Hand` (tracker frame); table : :class:`carmnav.planning.Table`.
     tracker_from_ct, drr_volume, labels : the CT's pose, a :class:`carmnav.drr.DRRVolume` for the preview and the
         label map (ROI picker, planning), each None when the session has no CT.
+    ct_volume : the CT itself (:class:`carmnav.ct.Volume`, HU), the source of the physics X-ray's materials
+        (:meth:`materials`); physics : a :class:`carmnav.xray.PhysicsModel` or None (:meth:`physics_model`);
+        xray_materials : the HU materials kept (the CT's air, about 1 % over 50 cm, is left out).
     surface_points_mm, surface_normals : (N, 3) tracker frame, the patient surface the planner keeps clear.
     roi_name : the ROI label (planning and the highlighted box). missing : what the session lacked (messages).
     bullseye_axis_ct : (3,) the bull's-eye view's axis in the CT frame (a screw hole, a pedicle), or None: the
         ROI's AP principal axis (:meth:`bullseye_axis`). point_clouds : {name: :class:`PointCloud`} (drawn as points).
     plan_dict : the plan as a plan-file dictionary (``carmnav.planning.plan_to_dict`` or ``read_plan``), the source
         of the guidance target; ghost_base : "fixed" or "mobile", which of its joint targets the ghost shows.
+    order_plan, base_first_check, motion_from_q : the collision check of the moves to the plan made from the
+        joints ``motion_from_q`` (:meth:`update_motion`): ``carmnav.motion.plan_order``'s :class:`OrderPlan` and
+        the :class:`PathCheck` of the plain base-first order; None until it is made (and after the plan changes).
     """
 
     device: object
@@ -108,6 +114,13 @@ class SceneModel:
     ghost_base: str | None = None
     tube_radius_mm: float = 120.0
     detector_depth_mm: float = 100.0
+    ct_volume: object = None
+    physics: object = None
+    xray_materials: tuple = ("soft_tissue", "bone")
+    _materials: object = field(default=None, repr=False)
+    order_plan: object = None
+    base_first_check: object = None
+    motion_from_q: np.ndarray | None = None
 
     def __post_init__(self):
         self.tracker_from_base = np.asarray(self.tracker_from_base, dtype=float)
@@ -275,6 +288,7 @@ class SceneModel:
              zip(self.hands, self.hand_clearances_mm(), strict=True) if c < 0]
         w += [f"collision: {k.replace('_', ' ')} ({-v:.0f} mm overlap)" for k, v in
               self.collision_clearances_mm().items() if v < 0]
+        w += [f"collision: {m}" for m in self.motion_warnings()]
         w += [f"tracking: {p}" for p in self.tracking_problems]
         w += [f"missing: {m}" for m in self.missing]
         return w
@@ -291,16 +305,46 @@ class SceneModel:
         img = render(self.drr_volume, self.tracker_from_ct, proj)
         return np.where(self._field(proj), img, 0.0).astype(np.float32)
 
-    def xray(self, factor: int = 2, seed: int = 0):
-        """A simulated exposure (:func:`carmnav.drr.simulate_xray`: Poisson noise, 10 % scatter) at the live pose;
-        intensity float (rows, cols), 0 outside the field. None without a CT."""
-        if self.drr_volume is None or self.tracker_from_ct is None:
+    def physics_model(self):
+        """The :class:`carmnav.xray.PhysicsModel` of the "X-ray" button: ``physics`` when set, else 80 kVp with
+        3 mm Al, 1 mAs, convolution scatter behind the grid, and the image intensifier (``"ii"``) for a circular
+        cone or the CsI flat panel (``"csi"``) for a rectangular one."""
+        if self.physics is not None:
+            return self.physics
+        from carmnav.xray import PhysicsModel, tube_spectrum
+
+        return PhysicsModel(spectrum=tube_spectrum(80.0, filter_mm_al=3.0), mas=1.0,
+                            detector="ii" if self.cone_shape == "circular" else "csi")
+
+    def materials(self):
+        """The CT split into materials for the physics X-ray (:func:`carmnav.xray.decompose` of ``ct_volume``
+        with ``xray_materials``), made on the first call and kept. None without the HU volume."""
+        if self.ct_volume is None:
             return None
-        from carmnav.drr import simulate_xray
+        if self._materials is None:
+            from carmnav.xray import decompose
+
+            self._materials = decompose(self.ct_volume, materials=self.xray_materials)
+        return self._materials
+
+    def xray(self, factor: int = 2, seed: int = 0):
+        """A physical exposure at the live pose (:func:`carmnav.xray.simulate_physics` of :meth:`materials` with
+        :meth:`physics_model`: spekpy spectrum, NIST attenuation so beam hardening, scatter and grid, the detector's
+        noise and blur) at ``projector.downsampled(factor)``. Returns the :class:`carmnav.xray.PhysicsXRay`
+        (``log``: the flat-field-corrected log image, ``intensity`` in DU), its images 0 outside an image
+        intensifier's disc. None without a CT (the HU volume and its pose)."""
+        mats = self.materials()
+        if mats is None or self.tracker_from_ct is None:
+            return None
+        from dataclasses import replace
+
+        from carmnav.xray import simulate_physics
 
         proj = self.live_projector().downsampled(factor)
-        x = simulate_xray(self.drr_volume, self.tracker_from_ct, proj, scatter_fraction=0.1, rng=seed, method="fast")
-        return np.where(self._field(proj), x.intensity, 0.0)
+        shot = simulate_physics(mats, self.tracker_from_ct, proj, self.physics_model(), rng=seed, method="fast")
+        inside = self._field(proj)
+        return replace(shot, intensity=np.where(inside, shot.intensity, 0).astype(np.float32),
+                       log=np.where(inside, shot.log, 0).astype(np.float32))
 
     def _field(self, proj) -> np.ndarray:
         if self.cone_shape != "circular":
@@ -373,20 +417,22 @@ class SceneModel:
     def clear_plan(self) -> None:
         """Remove the ghost (and the guidance target)."""
         self.ghost_q, self.plan, self.plan_dict, self.ghost_base = None, None, None, None
+        self.set_motion(None, None, None)
 
     def guidance_state(self, frame=None, now_s: float | None = None, tolerances=None):
         """The :class:`carmnav.guidance.GuidanceState` from the live joints to the plan, as ``carmnav guide``
         computes it (:class:`carmnav.guidance.Guide`, target :func:`carmnav.guidance.target_from_plan` of
-        ``plan_dict`` with the ghost's base, default :class:`carmnav.guidance.Tolerances`, base first, arm targets
-        retargeted from the measured base). ``frame`` : a tracker frame (``carmnav.tracking.TrackerFrame``) read
-        at ``now_s`` (s, the frame's clock); None: a noise-free frame of the live joints ``q`` (the sliders) from
+        ``plan_dict`` with the ghost's base, default :class:`carmnav.guidance.Tolerances`, arm targets retargeted
+        from the measured base, the joint order :meth:`guide_order`: base first, then the arm in the collision-free
+        order once :meth:`update_motion` found one). ``frame`` : a tracker frame (``carmnav.tracking.TrackerFrame``)
+        read at ``now_s`` (s, the frame's clock); None: a noise-free frame of the live joints ``q`` (the sliders) from
         :class:`carmnav.tracking.SimulatedTracker`. None without a plan with reachable joint targets."""
         if self.plan_dict is None or self.ghost_base is None:
             return None
         from carmnav.guidance import Guide, target_from_plan
 
         target = target_from_plan(self.plan_dict, self.ghost_base, self.device)
-        guide = Guide(target, self.device, tolerances)
+        guide = Guide(target, self.device, tolerances, order=self.guide_order())
         if frame is None:
             from carmnav.tracking import SimulatedTracker
 
@@ -395,8 +441,70 @@ class SceneModel:
             frame, now_s = trk.frame(0), 0.0
         return guide.update(frame, frame.timestamp_s if now_s is None else now_s)
 
+    def guidance_target_q(self) -> np.ndarray | None:
+        """The joints (8,) (mm, rad) guidance drives to: the plan's for the ghost's base
+        (:func:`carmnav.guidance.target_from_plan`); None without a plan with reachable joint targets."""
+        if self.plan_dict is None or self.ghost_base is None:
+            return None
+        from carmnav.guidance import target_from_plan
+
+        return target_from_plan(self.plan_dict, self.ghost_base, self.device).q.copy()
+
+    def plan_motion(self, q=None, target_q=None, environment=None, margin_mm: float = 20.0, step_mm: float = 10.0):
+        """The collision check of the moves from ``q`` (default the live joints) to ``target_q`` (default
+        :meth:`guidance_target_q`), one joint at a time: ``(carmnav.motion.plan_order(device, q, target_q,
+        environment), the PathCheck of carmnav.motion.BASE_FIRST_ORDER)`` in ``environment`` (default
+        ``carmnav.motion.environment_from_scene(self)``: the table, the skin or appearance mesh, the hands), with
+        ``margin_mm`` and ``step_mm`` as :func:`carmnav.motion.check_path`. Nothing is stored
+        (:meth:`set_motion`). None without a guidance target."""
+        from carmnav.motion import BASE_FIRST_ORDER, check_path, environment_from_scene, plan_order
+
+        q = self.q.copy() if q is None else np.asarray(q, dtype=float)
+        target_q = self.guidance_target_q() if target_q is None else np.asarray(target_q, dtype=float)
+        if target_q is None:
+            return None
+        env = environment_from_scene(self) if environment is None else environment
+        op = plan_order(self.device, q, target_q, env, margin_mm=margin_mm, step=step_mm)
+        if op.order == tuple(BASE_FIRST_ORDER) and op.check is not None:
+            base = op.check
+        else:
+            base = check_path(self.device, q, target_q, BASE_FIRST_ORDER, env, margin_mm=margin_mm, step=step_mm)
+        return op, base
+
+    def set_motion(self, q, order_plan, base_first_check) -> None:
+        """Keep a :meth:`plan_motion` result made from the joints ``q`` (None: forget it)."""
+        self.motion_from_q = None if q is None else np.array(q, dtype=float)
+        self.order_plan, self.base_first_check = order_plan, base_first_check
+
+    def update_motion(self, q=None, **kwargs) -> None:
+        """:meth:`plan_motion` from ``q`` (default the live joints), kept for the guidance order and warnings."""
+        q = self.q.copy() if q is None else np.asarray(q, dtype=float)
+        res = self.plan_motion(q, **kwargs)
+        self.set_motion(*((None, None, None) if res is None else (q, *res)))
+
+    def guide_order(self) -> tuple:
+        """The joint order guidance follows: the collision-free one of :meth:`update_motion` when one was found,
+        else ``carmnav.guidance.BASE_FIRST_ORDER`` (the base, then the arm in chain order)."""
+        if self.order_plan is not None and self.order_plan.order is not None:
+            return tuple(self.order_plan.order)
+        from carmnav.guidance import BASE_FIRST_ORDER
+
+        return tuple(BASE_FIRST_ORDER)
+
+    def motion_warnings(self) -> list[str]:
+        """The path warnings of the last :meth:`update_motion`: no clear order (its reason), or the base-first
+        order colliding (``PathCheck.message()``) while another order is clear."""
+        op, base = self.order_plan, self.base_first_check
+        if op is None:
+            return []
+        if op.order is None:
+            return [f"no collision-free joint order to the plan: {op.reason}"]
+        if base is not None and not base.clear:
+            return [f"base-first path: {base.message()}; follow the panel's order"]
+        return []
+
     def remaining_moves(self, frame=None, now_s: float | None = None) -> list[dict]:
-        """The guidance moves (:meth:`guidance_state`) still to make, in guidance order (base first):
+        """The guidance moves (:meth:`guidance_state`) still to make, in the guidance order (:meth:`guide_order`):
         ``{"joint": key, "delta": remaining, "unit": "mm" or "deg", "tolerance": ...}`` for each joint outside its
         tolerance. Empty without a plan or when guidance is stopped (no usable tracking)."""
         st = self.guidance_state(frame, now_s)

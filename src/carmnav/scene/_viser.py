@@ -1,5 +1,6 @@
-"""The viser front end: serves a :class:`carmnav.scene.SceneModel` on 127.0.0.1 with joint sliders, a DRR preview,
-ROI and view pickers, a Plan button (the ghost C-arm and the moves), draggable hands and warnings.
+"""The viser front end: serves a :class:`carmnav.scene.SceneModel` on 127.0.0.1 with joint sliders, a DRR preview
+and the physics X-ray on request, ROI and view pickers, a Plan button (the ghost C-arm), the Guidance panel (the
+moves in a collision-free joint order), draggable hands, the tracked C-arm from a tracker, and warnings.
 
 viser works in metres; the model in mm: every position and vertex is scaled by 1e-3 here, and only here. All
 browser tabs share one server-side state (the GUI handles are server-wide), so every tab sees the same scene.
@@ -70,7 +71,9 @@ class SceneServer:
     port, host : where to listen (default 127.0.0.1); a port in use raises InputError naming the next free one.
     coarse_factor, full_factor : preview downsampling while a joint moves and after it settles (``settle_s``).
     Counters and timings for tests and the CLI: ``pose_updates``, ``preview_updates`` (coarse, full),
-    ``last_pose_s``, ``last_preview_s``, ``preview_s`` (the last of each level). ``url`` is the page's address.
+    ``last_pose_s``, ``last_preview_s``, ``preview_s`` (the last of each level), ``xray_updates`` and ``xray_s``
+    (the physics X-ray), ``motion_updates`` and ``motion_s`` (the path check, :meth:`update_motion`),
+    ``tracker_updates`` and ``tracked_age_s`` (:meth:`follow`). ``url`` is the page's address.
     ``stop()`` shuts it down. environment_map : a viser HDRI preset name for image-based lighting, or None (the
     default): plain directional lights, because the browser prefilters the HDRI before it draws the first mesh,
     which took about 9 s of the page's 13 s in software WebGL (docs/scene.md, "Page-ready time").
@@ -99,6 +102,10 @@ class SceneServer:
         self.last_preview_s = 0.0
         self.preview_s = {"coarse": 0.0, "full": 0.0}
         self.preview_image = None
+        self.xray_image, self.xray_updates, self.xray_s = None, 0, 0.0
+        self.motion_updates, self.motion_s, self.motion_error, self._motion_gen = 0, 0.0, None, 0
+        self._motion_lock, self._motion_pending, self._motion_worker = threading.Lock(), False, None
+        self._env, self._env_key, self._stopping = None, None, False
         self._timer: threading.Timer | None = None
         import carmnav.guidance  # noqa: F401  (imported now, not on the first joint move after a plan)
         with contextlib.redirect_stdout(sys.stdout if verbose else io.StringIO()):  # viser's banner
@@ -115,6 +122,8 @@ class SceneServer:
         self._build_scene()
         self._build_gui()
         self.refresh(preview="full")
+        if model.plan_dict is not None:  # a session's plan: check its path now
+            self.request_motion()
 
     # --- scene ---------------------------------------------------------------------------------------------------
     def _build_scene(self) -> None:
@@ -188,7 +197,7 @@ class SceneServer:
                 self.sliders.append(s)
         with gui.add_folder("DRR preview"):
             self.preview_handle = gui.add_image(_to_rgb(None), label="DRR at the live pose", format="png")
-            self.xray_button = gui.add_button("X-ray (simulated exposure)")
+            self.xray_button = gui.add_button("X-ray (physical exposure)")
             self.xray_button.on_click(lambda _e: self._xray())
         with gui.add_folder("Plan"):
             names = m.roi_names()
@@ -203,7 +212,7 @@ class SceneServer:
                 step=0.01, hint="the bullseye view's beam direction in the CT frame (RAS), e.g. a screw hole's axis; "
                 "0, 0, 0: the ROI's own AP axis")
             self.plan_button = gui.add_button("Plan", disabled=not names)
-            self.plan_button.on_click(lambda _e: self.plan())
+            self.plan_button.on_click(lambda _e: self.plan(wait_motion=False))
             self.clear_button = gui.add_button("Clear plan")
             self.clear_button.on_click(lambda _e: self.clear_plan())
             self.plan_text = gui.add_markdown("No plan yet." if m.ghost_q is None else "Plan loaded from the session.")
@@ -229,17 +238,37 @@ class SceneServer:
 
     def _texts(self) -> None:
         st, msg = self._guidance_state()
-        if self.model.ghost_q is None:
+        m = self.model
+        if m.ghost_q is None:
             self.guidance_text.content = "No target: press Plan."
         elif st is None:
             self.guidance_text.content = f"**{msg}**" if msg else "The plan has no reachable joint targets."
         elif st.status != "move":
             self.guidance_text.content = f"**{st.message}**"
         else:
-            self.guidance_text.content = f"**{st.message}**\n\nRemaining moves (base first):\n\n" + "\n".join(
-                f"- {mv.joint}: {mv.remaining:+.1f} {mv.unit}" for mv in st.moves if not mv.within)
-        w = self.model.warnings()
+            self.guidance_text.content = (f"**{st.message}**\n\n{self._order_text()}\n\nRemaining moves (in that "
+                                          "order):\n\n" + "\n".join(f"- {mv.joint}: {mv.remaining:+.1f} {mv.unit}"
+                                                                    for mv in st.moves if not mv.within))
+        w = m.warnings()
         self.warnings_text.content = "\n".join(f"- {x}" for x in w) if w else "none"
+
+    def _order_text(self) -> str:
+        """The Guidance panel's line on the joint order (``SceneModel.update_motion``: carmnav.motion.plan_order)."""
+        from carmnav.kinematics import JOINT_KEYS as keys
+
+        m, op = self.model, self.model.order_plan
+        moving = [keys[j] for j in m.guide_order()]
+        if op is None:
+            return ("Joint order: base first (" + ", ".join(moving) + "); "
+                    + (self.motion_error or "the path is being checked for collisions ..."))
+        stale = "" if np.allclose(m.motion_from_q, m.q) else " (checked from where the joints last settled)"
+        if op.order is None:
+            return (f"**No collision-free joint order: {op.reason}.** The moves below are base first and NOT "
+                    f"collision-free{stale}.")
+        base = m.base_first_check
+        note = "" if base is None or base.clear else f"; the base-first order would collide ({base.message()})"
+        return (f"Joint order, collision-free with a {op.check.margin_mm:g} mm margin ({op.check.message()}): "
+                + ", ".join(moving) + note + stale + ".")
 
     # --- events ----------------------------------------------------------------------------------------------------
     def refresh(self, preview: str | None = "coarse") -> None:
@@ -284,7 +313,7 @@ class SceneServer:
     def _schedule_full(self) -> None:
         if self._timer is not None:
             self._timer.cancel()
-        self._timer = threading.Timer(self.settle_s, lambda: self._preview_locked("full"))
+        self._timer = threading.Timer(self.settle_s, self._settled)
         self._timer.daemon = True
         self._timer.start()
 
@@ -292,10 +321,85 @@ class SceneServer:
         with self.lock:
             self._preview(level)
 
+    def _settled(self) -> None:
+        """The joints (or a hand) have been still for ``settle_s``: the full preview, then the path check."""
+        self._preview_locked("full")
+        self.request_motion()
+
+    def update_motion(self) -> None:
+        """Check the moves from the live joints to the plan for collisions (``SceneModel.plan_motion``:
+        carmnav.motion.plan_order, a second to several on 2 cores) and show the order in the Guidance panel and its
+        warnings. Runs in the caller's thread, one check at a time, without holding the scene's lock while it
+        samples (sliders stay live); a result overtaken by a newer request or plan is dropped. The room
+        (``environment_from_scene``) is built again only when the plan, the hands or the table changed."""
+        with self._motion_lock:
+            with self.lock:
+                self._motion_gen += 1
+                gen, q = self._motion_gen, self.model.q.copy()
+                try:
+                    target = self.model.guidance_target_q() if self.model.plan_dict is not None else None
+                    if target is None:
+                        self.model.set_motion(None, None, None)
+                        return
+                    env = self._environment()
+                except (ImportError, InputError) as e:  # python-fcl missing, a plan for another device
+                    self.model.set_motion(None, None, None)
+                    self.motion_error = (f"no collision check ({e}; pip install 'carmnav[motion]')"
+                                         if isinstance(e, ImportError) else f"no collision check: {e}")
+                    self.refresh(preview=None)
+                    return
+            t0 = time.perf_counter()
+            try:
+                res, err = self.model.plan_motion(q, target, env), None
+            except InputError as e:  # joints outside the limits, ...
+                res, err = None, f"no collision check: {e}"
+            with self.lock:
+                if gen != self._motion_gen or self._stopping:  # overtaken, or the server is going down
+                    return
+                self.motion_error = err
+                self.model.set_motion(*((None, None, None) if res is None else (q, *res)))
+                self.motion_updates += 1
+                self.motion_s = time.perf_counter() - t0
+                self.refresh(preview=None)
+
+    def _environment(self):
+        """The room of the path check (``carmnav.motion.environment_from_scene``), kept while the plan, the hands
+        and the table stay the same (the skin's collision mesh is the slow part)."""
+        from carmnav.motion import environment_from_scene
+
+        m = self.model
+        key = (id(m.plan_dict), id(m.table), tuple(tuple(np.round(h.p0_mm, 6)) for h in m.hands),
+               tuple(id(m.parts.get(n)) for n in ("skin", "appearance")))
+        if self._env_key != key:
+            self._env, self._env_key = environment_from_scene(m), key
+        return self._env
+
+    def request_motion(self) -> None:
+        """:meth:`update_motion` in a background thread; requests made while one runs are merged into one more
+        check afterwards (from the joints of that moment)."""
+        with self.lock:
+            self._motion_pending = True
+            if self._motion_worker is not None and self._motion_worker.is_alive():
+                return
+
+            def work():
+                while True:
+                    with self.lock:
+                        if not self._motion_pending or self._stopping:
+                            self._motion_worker = None
+                            return
+                        self._motion_pending = False
+                    self.update_motion()
+
+            self._motion_worker = threading.Thread(target=work, daemon=True, name="carmnav-scene-motion")
+            self._motion_worker.start()
+
     def _hand_moved(self, index: int, ctl) -> None:
         with self.lock:
             self.model.set_hand(index, np.asarray(ctl.position) / M_PER_MM)
             self.refresh(preview=None)
+            if self.model.plan_dict is not None:
+                self._schedule_full()  # the hand is an obstacle of the path check
 
     def _roi_picked(self) -> None:
         with self.lock:
@@ -315,9 +419,11 @@ class SceneServer:
             for s, v in zip(self.sliders, joints_to_user(self.model.q), strict=True):
                 s.value = float(v)
             self.refresh("full")
+        self.update_motion()
 
-    def plan(self) -> None:
-        """Run the planner for the picked ROI and view; show the ghost and the moves (or why it failed)."""
+    def plan(self, wait_motion: bool = True) -> None:
+        """Run the planner for the picked ROI and view; show the ghost and the moves (or why it failed); then the
+        path check (:meth:`update_motion`; in the background when ``wait_motion`` is False, as the button does)."""
         with self.lock:
             self.plan_button.disabled = True
             try:
@@ -335,59 +441,87 @@ class SceneServer:
             finally:
                 self.plan_button.disabled = False
             self.refresh(preview=None)
+        if wait_motion:
+            self.update_motion()
+        else:
+            self.request_motion()
 
     def clear_plan(self) -> None:
+        """Remove the ghost, the guidance target and its path check."""
         with self.lock:
+            self._motion_gen += 1  # a path check still running is for the old plan
             self.model.clear_plan()
             self.plan_text.content = "No plan yet."
             self.refresh(preview=None)
 
     def _xray(self) -> None:
-        """Show a simulated exposure, log-converted against its brightest pixel (bone bright, as the DRR)."""
+        """Show a physical exposure (``SceneModel.xray``: carmnav.xray's spectrum, beam hardening, scatter, detector)
+        at the live pose: its flat-field-corrected log image, bone bright as in the DRR. The first press also splits
+        the CT into materials and loads the spectrum (kept for the next ones)."""
+        t0 = time.perf_counter()
+        shot = self.model.xray(self.full_factor)  # seconds: not under the lock, the sliders stay live
+        if shot is None or self._stopping:
+            return
         with self.lock:
-            x = self.model.xray(self.full_factor)
-            if x is None:
-                return
-            li = -np.log(np.clip(x / max(float(np.max(x)), 1e-9), 1e-6, 1.0))
-            self.preview_handle.image = _to_rgb(np.where(x > 0, li, 0.0))
-            self.preview_handle.label = "simulated X-ray (Poisson noise, scatter), log-converted"
+            self.xray_image = shot.log
+            self.preview_handle.image = _to_rgb(shot.log)
+            s = shot.model.spectrum
+            self.preview_handle.label = (f"X-ray ({s.kvp:g} kVp, {shot.model.mas:g} mAs, {shot.model.detector.name}, "
+                                         "scatter and grid), log image")
+            self.server.flush()
+            self.xray_updates += 1
+            self.xray_s = time.perf_counter() - t0
 
-    def follow(self, tracker, period_s: float = 1 / 30, drive: bool = False) -> None:
+    def follow(self, tracker, period_s: float = 1 / 30, drive: bool = False, max_age_s: float = 0.5) -> None:
         """Show the C-arm as ``tracker`` (a :class:`carmnav.tracking.Tracker`: ``latest(now_s)``) reads it, as the
         green "tracked" C-arm, polled every ``period_s`` in a background thread (``carmnav.tracking.read_carm``;
-        an incomplete reading hides it and lists its problems under Warnings). ``drive``: the tracker is a
-        simulator (``set_joints(q, t_s)``) whose C-arm follows the sliders, so the tracked pose shows its noise,
-        latency and dropouts."""
+        an incomplete reading hides it and lists its problems under Warnings). The tracker's clock is its
+        ``now()`` when it has one (OpenIGTLink: Unix time), else the seconds since this call. A frame older than
+        ``max_age_s`` (s) is stale: the tracked C-arm is hidden (never frozen as the current pose) and a warning
+        says how old the newest pose is and, when the tracker has a ``status()``, why (the lost connection).
+        ``drive``: the tracker is a simulator (``set_joints(q, t_s)``) whose C-arm follows the sliders, so the
+        tracked pose shows its noise, latency and dropouts."""
         from carmnav.tracking import read_carm
 
         t0 = time.monotonic()
+        clock = getattr(tracker, "now", None) or (lambda: time.monotonic() - t0)
         self._tracker, self._tracker_t0, self._drive = tracker, t0, drive
+        self.tracker_clock = clock
         if drive:
             tracker.set_joints(self.model.q, 0.0)
         self._follow_stop = threading.Event()
+        self.tracker_updates, self.tracked_age_s = 0, None
 
         def loop():
             prev = None
             while not self._follow_stop.wait(period_s):
-                now = time.monotonic() - t0
+                now = clock()
                 frame = tracker.latest(now)
+                why = tracker.status() if hasattr(tracker, "status") else None
                 with self.lock:
                     self._last_frame = (frame, now)
                     if frame is None:
-                        self.model.set_tracked(None, ["no tracker frame"])
+                        self.tracked_age_s = None
+                        self.model.set_tracked(None, ["no tracker frame yet" + (f" ({why})" if why else "")])
+                    elif now - frame.timestamp_s > max_age_s:
+                        self.tracked_age_s = now - frame.timestamp_s
+                        self.model.set_tracked(None, [f"stale: the newest pose is {self.tracked_age_s:.1f} s old "
+                                                      f"(more than {max_age_s:g} s); the tracked C-arm is hidden"
+                                                      + (f" ({why})" if why else "")])
                     else:
+                        self.tracked_age_s = now - frame.timestamp_s
                         r = read_carm(frame, self.model.device, self.model.tracker_from_base, previous_q=prev)
                         prev = r.q if r.complete else prev
                         self.model.set_tracked(r.q if r.complete else None, r.problems)
                     self.tracker_updates += 1
                     self.refresh(preview=None)
 
-        self.tracker_updates = 0
         self._follow_thread = threading.Thread(target=loop, daemon=True, name="carmnav-scene-tracker")
         self._follow_thread.start()
 
     def stop(self) -> None:
-        """Stop the server (and a pending preview, a tracker poll)."""
+        """Stop the server (and a pending preview, a path check's next round, a tracker poll)."""
+        self._stopping = True
         if self._timer is not None:
             self._timer.cancel()
         if getattr(self, "_follow_stop", None) is not None:

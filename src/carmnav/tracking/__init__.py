@@ -3,7 +3,8 @@ from the housing markers, and the C-arm's joint readings (cart pose -> base join
 IK). A body seen by too few markers is reported missing, never guessed.
 
 Frames: tracker (the room), cart and source (the C-arm's kinematic frames), housing (the paper's marker frame on
-the source housing). Lengths mm, angles rad, times s. OpenIGTLink (pyigtl, optional): :mod:`carmnav.tracking.igtl`.
+the source housing). Lengths mm, angles rad, times s. OpenIGTLink (pyigtl, optional): :mod:`carmnav.tracking.igtl`
+(carmnav as the server) and :mod:`carmnav.tracking.igtl_source` (carmnav as a client of PLUS or Slicer).
 """
 
 from carmnav.tracking._bodies import BodyPose, RigidBody, fit_body, source_frame_from_markers
