@@ -427,12 +427,25 @@ def _polish(t, sigma, pc, bc, a2, a3, a4):
 
 
 @njit(cache=True)
+def _twin_near(a, ref, lo, hi):
+    """The angle a + 2 pi k (the same pose) inside [lo, hi] nearest ``ref`` (rad): the angular joint's range spans
+    more than a turn, so a pose has two values there and the one the C-arm reaches without a full turn is the one
+    near where it is (``ref``, the current angular)."""
+    two_pi = 2.0 * math.pi
+    while a - ref > math.pi and a - two_pi >= lo:
+        a -= two_pi
+    while ref - a > math.pi and a + two_pi <= hi:
+        a += two_pi
+    return a
+
+
+@njit(cache=True)
 def beam_ik_fixed(p_base, b_base, q_base, prm, lower, upper, th7_free, tol_mm, tol_rad):
     """Every base-fixed solution of the beam target (source position p_base (3,) mm, unit beam b_base (3,)) with
     the base joints q_base (3,). Returns (qs (M, 8), pos_err (M,) mm, ang_err (M,) rad): candidates checked by FK
     (only those within tol_mm / tol_rad, the reach tolerances, are kept; joint limits are not applied, angles
-    wrapped into them when possible). ``th7_free`` is the angular value used when it is undetermined (isocentric,
-    orbital +-90 deg)."""
+    wrapped into them when possible, the angular to its value nearest ``th7_free`` where the range holds two).
+    ``th7_free`` is the current angular: the value used when it is undetermined (isocentric, orbital +-90 deg)."""
     a2, a3, a4, cx, cy, cz = prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
     d1 = q_base[0] + prm[8]
     d2 = q_base[1] + prm[9]
@@ -530,7 +543,7 @@ def beam_ik_fixed(p_base, b_base, q_base, prm, lower, upper, th7_free, tol_mm, t
         tq[3] = cand[i, 0] - prm[11]
         tq[4] = wrap_into(cand[i, 1] - prm[12], lower[4], upper[4])
         tq[5] = cand[i, 2] - prm[13]
-        tq[6] = wrap_into(cand[i, 3] - prm[14], lower[6], upper[6])
+        tq[6] = _twin_near(wrap_into(cand[i, 3] - prm[14], lower[6], upper[6]), th7_free, lower[6], upper[6])
         tq[7] = wrap_into(cand[i, 4] - prm[15], lower[7], upper[7])
         fk_into(tq, prm, tf)
         ep = math.sqrt((tf[0, 3] - p_base[0]) ** 2 + (tf[1, 3] - p_base[1]) ** 2 + (tf[2, 3] - p_base[2]) ** 2)
