@@ -3,49 +3,15 @@ would be) streams the C-arm's poses; the scene's tracked C-arm follows them and,
 hidden with a stale-tracking warning instead of staying frozen as the current pose."""
 
 import json
-import socket
 import subprocess
 import sys
-import textwrap
-import time
 
 import numpy as np
 import pytest
 
 pytest.importorskip("pyigtl")
 
-PEER = textwrap.dedent("""
-    import json, sys, time
-    import numpy as np
-    import pyigtl
-    port, duration = int(sys.argv[1]), float(sys.argv[2])
-    poses = {k: np.array(v) for k, v in json.loads(sys.argv[3]).items()}
-    s = pyigtl.OpenIGTLinkServer(port=port, local_server=True)
-    t0 = time.time()
-    while not s.is_connected() and time.time() - t0 < 15:
-        time.sleep(0.01)
-    t1 = time.time()
-    while time.time() - t1 < duration:
-        for name, m in poses.items():
-            s.send_message(pyigtl.TransformMessage(m, device_name=name), wait=False)
-        time.sleep(1 / 30)
-    s.stop()
-""")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait(cond, timeout=15.0):
-    t0 = time.time()
-    while not cond():
-        if time.time() - t0 > timeout:
-            return False
-        time.sleep(0.02)
-    return True
+from _igtl_peer import SERVER_PEER, free_port, wait  # noqa: E402
 
 
 def test_the_tracked_carm_follows_an_openigtlink_server_and_goes_stale_when_it_stops(demo_model):
@@ -59,15 +25,15 @@ def test_the_tracked_carm_follows_an_openigtlink_server_and_goes_stale_when_it_s
     t_base = demo_model.tracker_from_base
     poses = {"CartToTracker": t_base @ fr["cart"],
              "HousingToTracker": t_base @ fr["source"] @ default_carm_bodies().source_from_housing}
-    port = _free_port()
-    srv = serve(demo_model, port=_free_port())
+    port = free_port()
+    srv = serve(demo_model, port=free_port())
     trk = IGTLClientTracker("127.0.0.1", port, reconnect_s=0.1)
-    peer = subprocess.Popen([sys.executable, "-c", PEER, str(port), "2.5",
+    peer = subprocess.Popen([sys.executable, "-c", SERVER_PEER, str(port), "2.5",
                              json.dumps({k: v.tolist() for k, v in poses.items()})],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         srv.follow(trk)
-        assert _wait(lambda: demo_model.tracked_q is not None)
+        assert wait(lambda: demo_model.tracked_q is not None)
         # the tracked (green) C-arm stands where the streamed poses put it, not at the sliders' joints
         assert np.allclose(demo_model.tracked_q[[0, 1, 3, 5]], q[[0, 1, 3, 5]], atol=0.05)
         assert np.allclose(demo_model.tracked_q[[2, 4, 6, 7]], q[[2, 4, 6, 7]], atol=1e-4)
@@ -78,11 +44,11 @@ def test_the_tracked_carm_follows_an_openigtlink_server_and_goes_stale_when_it_s
         assert not np.allclose(demo_model.q, q) and srv.tracked_age_s < 0.5
         assert peer.wait(timeout=30) == 0
         # the server stopped: within a second the tracked C-arm is hidden and the warning says why
-        assert _wait(lambda: demo_model.tracked_q is None, 3)
+        assert wait(lambda: demo_model.tracked_q is None, 3)
         assert "tracked/source" not in demo_model.frames() and not srv.frames["tracked/source"].visible
         w = " ".join(demo_model.warnings())
         assert "stale" in w and "not connected" in w, w
-        assert _wait(lambda: "stale" in srv.warnings_text.content, 3)  # the page says it too
+        assert wait(lambda: "stale" in srv.warnings_text.content, 3)  # the page says it too
     finally:
         peer.kill()
         srv.stop()
@@ -110,12 +76,12 @@ def test_carmnav_view_tracker_igtl_follows_the_server(demo_model, monkeypatch):
     fr = dev.frames(q)
     poses = {"CartToTracker": t_base @ fr["cart"],
              "HousingToTracker": t_base @ fr["source"] @ default_carm_bodies().source_from_housing}
-    port = _free_port()
-    peer = subprocess.Popen([sys.executable, "-c", PEER, str(port), "10",
+    port = free_port()
+    peer = subprocess.Popen([sys.executable, "-c", SERVER_PEER, str(port), "10",
                              json.dumps({k: v.tolist() for k, v in poses.items()})],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        res = CliRunner().invoke(app, ["view", "--demo", "--port", str(_free_port()), "--serve-s", "5",
+        res = CliRunner().invoke(app, ["view", "--demo", "--port", str(free_port()), "--serve-s", "5",
                                        "--tracker", f"igtl://127.0.0.1:{port}"])
         assert res.exit_code == 0, res.output
         assert f"following the C-arm from the OpenIGTLink server igtl://127.0.0.1:{port}" in res.output

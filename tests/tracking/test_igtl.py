@@ -14,6 +14,7 @@ import pytest
 
 pyigtl = pytest.importorskip("pyigtl")
 
+from _igtl_peer import free_port, wait  # noqa: E402
 from carmnav.geometry import Projector, apply, from_euler, make_transform  # noqa: E402
 from carmnav.kinematics import load_device  # noqa: E402
 from carmnav.tracking import default_carm_bodies, read_carm  # noqa: E402
@@ -57,15 +58,6 @@ def _client(port, out, send):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait(cond, timeout=10.0):
-    t0 = time.time()
-    while not cond():
-        if time.time() - t0 > timeout:
-            return False
-        time.sleep(0.01)
-    return True
-
-
 def _projector():
     t = from_euler("xyz", [0.2, -0.3, 0.5], [100.0, -50.0, 300.0])
     return Projector(1000.0, (6, 8), (1.5, 1.2), (3.4, 2.1), t)
@@ -87,7 +79,7 @@ def test_pyigtl_client_exchanges_poses_plan_image_and_text(tmp_path):
         server.send_string("Guidance", "move base_x_mm +12.0 mm")
         p = _client(server.port, tmp_path / "got.json", {"CartToTracker": cart.tolist(),
                                                          "HousingToTracker": housing.tolist()})
-        assert _wait(lambda: len(server.poses()) == 2), server.stats
+        assert wait(lambda: len(server.poses()) == 2), server.stats
         frame = IGTLTracker(server).latest(time.time())
         reading = read_carm(frame, DEVICE, T_BASE, bodies, previous_q=q)
         # float32 on the wire: joints to about 1e-3 mm / rad
@@ -140,7 +132,7 @@ def test_malformed_truncated_and_oversized_messages_are_rejected_and_the_server_
         _raw(server.port, _header(b"TRANSFORM", b"Short", 40, CRC64(body)) + body)  # wrong TRANSFORM size
         nan = struct.pack("> 12f", *([float("nan")] * 12))
         _raw(server.port, _header(b"TRANSFORM", b"Nan", 48, CRC64(nan)) + nan)  # not finite
-        assert _wait(lambda: server.stats.rejected >= 6, 5.0), server.stats.reasons
+        assert wait(lambda: server.stats.rejected >= 6, 5.0), server.stats.reasons
         stalled.close()
         reasons = " | ".join(server.stats.reasons)
         for word in ("not ASCII", "exceeds", "truncated", "CRC", "48 bytes", "not rigid"):
@@ -148,7 +140,7 @@ def test_malformed_truncated_and_oversized_messages_are_rejected_and_the_server_
         assert server.poses() == {}
         # after all that, a well-formed message is still received
         _raw(server.port, good)
-        assert _wait(lambda: "CartToTracker" in server.poses())
+        assert wait(lambda: "CartToTracker" in server.poses())
         assert np.allclose(server.poses()["CartToTracker"].tracker_from_body[:3, 3], [1, 2, 3])
 
 
@@ -156,10 +148,10 @@ def test_server_survives_a_client_disconnect_and_serves_the_next(tmp_path):
     with IGTLServer(port=0) as server:
         server.send_transform("SourcePlanToTracker", np.eye(4))
         s = socket.create_connection(("127.0.0.1", server.port), timeout=5)
-        assert _wait(lambda: server.n_clients == 1)
+        assert wait(lambda: server.n_clients == 1)
         s.close()
         server.send_string("Guidance", "x" * 1000)  # sending to the gone client drops it, no exception
-        assert _wait(lambda: server.n_clients == 0, 5.0)
+        assert wait(lambda: server.n_clients == 0, 5.0)
         server.send_string("Guidance", "after")
         server.send_image("Preview", np.zeros((6, 8)), _projector())
         p = _client(server.port, tmp_path / "got.json", {})
@@ -206,14 +198,6 @@ STREAMER = textwrap.dedent("""
 """)
 
 
-def _free_port():
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def test_guide_over_openigtlink_stops_safely_when_the_connection_is_lost(tmp_path):
     from carmnav.io import write_json
     from carmnav.kinematics import joints_to_dict
@@ -229,7 +213,7 @@ def test_guide_over_openigtlink_stops_safely_when_the_connection_is_lost(tmp_pat
     from carmnav.io import write_xray
 
     write_xray(tmp_path / "preview.json", np.ones((6, 8)), _projector())
-    port = _free_port()
+    port = free_port()
     guide = subprocess.Popen([sys.executable, "-m", "carmnav", "guide", "--plan", str(tmp_path / "plan.json"),
                               "--tracker", f"igtl://127.0.0.1:{port}", "--timeout-s", "4.5", "--log",
                               str(tmp_path / "log.json"), "--preview", str(tmp_path / "preview.json")],
@@ -272,7 +256,7 @@ def test_position_messages_give_the_pose_of_their_quaternion():
         _raw(server.port, _header(b"POSITION", b"Full", 28, CRC64(full)) + full)
         short = struct.pack("> 6f", 1.0, 2.0, 3.0, x, y, z)  # w left out (>= 0)
         _raw(server.port, _header(b"POSITION", b"Short", 24, CRC64(short)) + short)
-        assert _wait(lambda: len(server.poses()) == 2)
+        assert wait(lambda: len(server.poses()) == 2)
         for name, t in (("Full", [10, -20, 30]), ("Short", [1, 2, 3])):
             m = server.poses()[name].tracker_from_body
             assert np.allclose(m[:3, :3], r.as_matrix(), atol=1e-6) and np.allclose(m[:3, 3], t, atol=1e-5)

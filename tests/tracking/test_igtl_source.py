@@ -7,7 +7,6 @@ import socket
 import struct
 import subprocess
 import sys
-import textwrap
 import threading
 import time
 
@@ -16,6 +15,7 @@ import pytest
 
 pyigtl = pytest.importorskip("pyigtl")
 
+from _igtl_peer import SERVER_PEER, free_port, wait  # noqa: E402
 from carmnav.errors import InputError  # noqa: E402
 from carmnav.geometry import from_euler  # noqa: E402
 from carmnav.kinematics import load_device  # noqa: E402
@@ -24,41 +24,6 @@ from carmnav.tracking.igtl_source import IGTLClientTracker, decode_pose, parse_u
 
 DEVICE = load_device("arcadis-varic")
 T_BASE = from_euler("z", [np.pi / 2], [0.0, -1611.0, 0.0])
-
-PEER = textwrap.dedent("""
-    import json, sys, time
-    import numpy as np
-    import pyigtl
-    port, duration = int(sys.argv[1]), float(sys.argv[2])
-    poses = {k: np.array(v) for k, v in json.loads(sys.argv[3]).items()}
-    s = pyigtl.OpenIGTLinkServer(port=port, local_server=True)
-    t0 = time.time()
-    while not s.is_connected() and time.time() - t0 < 15:
-        time.sleep(0.01)
-    print("connected", flush=True)
-    t1 = time.time()
-    while time.time() - t1 < duration:
-        for name, m in poses.items():
-            s.send_message(pyigtl.TransformMessage(m, device_name=name), wait=False)
-        time.sleep(1 / 30)
-    s.stop()
-""")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait(cond, timeout=15.0):
-    t0 = time.time()
-    while not cond():
-        if time.time() - t0 > timeout:
-            return False
-        time.sleep(0.01)
-    return True
-
 
 def carm_poses(q) -> dict:
     """The CartToTracker and HousingToTracker poses of the C-arm at q (what a tracker would stream)."""
@@ -71,21 +36,21 @@ def start_peer(port: int, duration_s: float, poses: dict) -> subprocess.Popen:
     """A pyigtl OpenIGTLink server on 127.0.0.1:port in another process, streaming ``poses`` at 30 Hz for
     ``duration_s`` once a client connects, then stopping."""
     send = {k: np.asarray(v).tolist() for k, v in poses.items()}
-    return subprocess.Popen([sys.executable, "-c", PEER, str(port), str(duration_s), json.dumps(send)],
+    return subprocess.Popen([sys.executable, "-c", SERVER_PEER, str(port), str(duration_s), json.dumps(send)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def test_client_follows_a_pyigtl_server_goes_stale_when_it_stops_and_reconnects():
     q = DEVICE.home + np.array([120.0, -80.0, 0.1, 40.0, 0.05, 30.0, 0.3, 0.2])
-    port = _free_port()
+    port = free_port()
     trk = IGTLClientTracker("127.0.0.1", port, reconnect_s=0.1)
     try:
         assert isinstance(trk, Tracker)
         assert trk.latest(trk.now()) is None and not trk.connected  # nothing to connect to yet: no frame invented
-        assert _wait(lambda: trk.stats.dropped_clients == 0 and "refused" in trk.status().lower(), 5)
+        assert wait(lambda: trk.stats.dropped_clients == 0 and "refused" in trk.status().lower(), 5)
         peer = start_peer(port, 2.0, carm_poses(q))
         try:
-            assert _wait(lambda: trk.latest(trk.now()) is not None and len(trk.latest(trk.now()).bodies) == 2)
+            assert wait(lambda: trk.latest(trk.now()) is not None and len(trk.latest(trk.now()).bodies) == 2)
             ages, readings = [], []
             t_end = time.time() + 1.0
             while time.time() < t_end:
@@ -101,7 +66,7 @@ def test_client_follows_a_pyigtl_server_goes_stale_when_it_stops_and_reconnects(
         finally:
             peer.kill()
         # the server is gone: the client notices, the poses keep their old stamps and grow stale
-        assert _wait(lambda: not trk.connected, 5)
+        assert wait(lambda: not trk.connected, 5)
         f1 = trk.latest(trk.now())
         time.sleep(0.6)
         f2 = trk.latest(trk.now())
@@ -113,7 +78,7 @@ def test_client_follows_a_pyigtl_server_goes_stale_when_it_stops_and_reconnects(
         q2[3] += 50.0
         peer = start_peer(port, 1.5, carm_poses(q2))
         try:
-            assert _wait(lambda: trk.latest(trk.now()).index > f2.index and trk.now()
+            assert wait(lambda: trk.latest(trk.now()).index > f2.index and trk.now()
                          - trk.latest(trk.now()).timestamp_s < 0.5)
             time.sleep(0.2)
             assert trk.connections == 2
@@ -156,7 +121,7 @@ def _msg(name: str, matrix, timestamp=None) -> bytes:
 
 def test_bad_messages_are_dropped_and_counted_and_the_client_keeps_going():
     good = carm_poses(DEVICE.home)["CartToTracker"]
-    port = _free_port()
+    port = free_port()
     header = struct.Struct("> H 12s 20s I I Q Q")
     oversized = header.pack(1, b"TRANSFORM", b"CartToTracker", 0, 0, 1 << 30, 0)
     bad_crc = bytearray(_msg("CartToTracker", good))
@@ -174,7 +139,7 @@ def test_bad_messages_are_dropped_and_counted_and_the_client_keeps_going():
     t = _raw_server(port, payloads, served)
     trk = IGTLClientTracker("127.0.0.1", port, reconnect_s=0.05, max_body_bytes=1 << 16)
     try:
-        assert _wait(lambda: "CartToTracker" in trk.poses(), 15)
+        assert wait(lambda: "CartToTracker" in trk.poses(), 15)
         t_got = time.time()
         reasons = " | ".join(trk.stats.reasons)
         assert "bad header" in reasons or "not ASCII" in reasons

@@ -36,7 +36,7 @@ from carmnav.tracking._bodies import BodyPose
 from carmnav.tracking._tracker import TrackerFrame
 
 __all__ = ["IGTLServer", "IGTLTracker", "image_to_tracker", "DEFAULT_PORT", "MAX_BODY_BYTES", "PLAN_NAME",
-           "CURRENT_NAME", "IMAGE_NAME", "TEXT_NAME", "DEFAULT_BODY_NAMES"]
+           "CURRENT_NAME", "IMAGE_NAME", "TEXT_NAME", "DEFAULT_BODY_NAMES", "decode_pose"]
 
 DEFAULT_PORT = 18944
 MAX_BODY_BYTES = 16 * 1024 * 1024
@@ -79,6 +79,40 @@ def _quat_matrix(x, y, z, w) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_quat([x, y, z, w]).as_matrix()
+
+
+def decode_pose(version: int, message_type: str, body: bytes) -> np.ndarray | None:
+    """The rigid 4x4 (mm) of a TRANSFORM (48-byte body) or POSITION (24 or 28 bytes: position and quaternion)
+    message body; None for any other message type. Version 2 bodies lose their extended header and metadata
+    first. Raises ValueError for a body of the wrong size or a matrix that is not rigid and finite."""
+    if message_type not in ("TRANSFORM", "POSITION"):
+        return None
+    if version == 2:
+        if len(body) < 12:
+            raise ValueError(f"a version-2 {message_type} body is at least 12 bytes, got {len(body)}")
+        ext, mh, mb, _ = struct.unpack("> H H I I", body[:12])
+        if ext < 12 or ext + mh + mb > len(body):
+            raise ValueError("the version-2 extended header does not fit the body")
+        body = body[ext:len(body) - (mh + mb)]
+    m = np.eye(4)
+    if message_type == "TRANSFORM":
+        if len(body) != 48:
+            raise ValueError(f"a TRANSFORM body is 48 bytes, got {len(body)}")
+        v = struct.unpack("> 12f", body)
+        m[:3, :3] = np.array(v[:9]).reshape(3, 3).T
+        m[:3, 3] = v[9:]
+    else:
+        if len(body) not in (24, 28):
+            raise ValueError(f"a POSITION body with orientation is 24 or 28 bytes, got {len(body)}")
+        v = struct.unpack(f"> {len(body) // 4}f", body)
+        q = v[3:] if len(v) == 7 else (*v[3:6], np.sqrt(max(0.0, 1.0 - sum(x * x for x in v[3:6]))))
+        if not np.all(np.isfinite(v)) or not np.linalg.norm(q) > 0:
+            raise ValueError("the position or quaternion is not finite")
+        m[:3, :3] = _quat_matrix(*q)
+        m[:3, 3] = v[:3]
+    if not _rigid(m):
+        raise ValueError("the transform is not rigid or not finite")
+    return m
 
 
 def image_to_tracker(projector) -> np.ndarray:
@@ -236,28 +270,9 @@ class IGTLServer:
 
         ts = ts1 + _igtl_frac_to_nanosec(ts2) * 1e-9
         ts = time.time() if ts1 == 0 else ts
-        if version == 2:  # skip the extended header and the metadata
-            ext, mh, mb, _ = struct.unpack("> H H I I", body[:12])
-            body = body[ext:len(body) - (mh + mb)]
-        if mtype == "TRANSFORM":
-            if len(body) != 48:
-                raise ValueError(f"a TRANSFORM body is 48 bytes, got {len(body)}")
-            v = struct.unpack("> 12f", body)
-            m = np.eye(4)
-            m[:3, :3] = np.array(v[:9]).reshape(3, 3).T
-            m[:3, 3] = v[9:]
-        elif mtype == "POSITION":
-            if len(body) not in (24, 28):
-                raise ValueError(f"a POSITION body with orientation is 24 or 28 bytes, got {len(body)}")
-            v = struct.unpack(f"> {len(body) // 4}f", body)
-            q = v[3:] if len(v) == 7 else (*v[3:6], np.sqrt(max(0.0, 1.0 - sum(x * x for x in v[3:6]))))
-            m = np.eye(4)
-            m[:3, :3] = _quat_matrix(*q)
-            m[:3, 3] = v[:3]
-        else:
+        m = decode_pose(version, mtype, body)
+        if m is None:
             return  # other types are accepted and ignored
-        if not _rigid(m):
-            raise ValueError("the transform is not rigid or not finite")
         with self._lock:
             if dname not in self._poses and len(self._poses) >= _MAX_DEVICES:
                 raise ValueError(f"more than {_MAX_DEVICES} device names; {dname!r} ignored")

@@ -41,9 +41,8 @@ from carmnav.tracking.igtl import (
     MAX_BODY_BYTES,
     _close,
     _pyigtl,
-    _quat_matrix,
-    _rigid,
     _Stats,
+    decode_pose,
 )
 
 __all__ = ["IGTLClientTracker", "decode_pose", "parse_url"]
@@ -59,40 +58,6 @@ def parse_url(url: str) -> tuple[str, int]:
     if u.scheme != "igtl" or not u.hostname or port is None or u.path not in ("", "/"):
         raise InputError(f"an OpenIGTLink server is igtl://HOST:PORT (e.g. igtl://127.0.0.1:18944), got {url!r}")
     return u.hostname, port
-
-
-def decode_pose(version: int, message_type: str, body: bytes) -> np.ndarray | None:
-    """The rigid 4x4 (mm) of a TRANSFORM (48-byte body) or POSITION (24 or 28 bytes: position and quaternion)
-    message body; None for any other message type. Version 2 bodies lose their extended header and metadata
-    first. Raises ValueError for a body of the wrong size or a matrix that is not rigid and finite."""
-    if message_type not in ("TRANSFORM", "POSITION"):
-        return None
-    if version == 2:
-        if len(body) < 12:
-            raise ValueError(f"a version-2 {message_type} body is at least 12 bytes, got {len(body)}")
-        ext, mh, mb, _ = struct.unpack("> H H I I", body[:12])
-        if ext < 12 or ext + mh + mb > len(body):
-            raise ValueError("the version-2 extended header does not fit the body")
-        body = body[ext:len(body) - (mh + mb)]
-    m = np.eye(4)
-    if message_type == "TRANSFORM":
-        if len(body) != 48:
-            raise ValueError(f"a TRANSFORM body is 48 bytes, got {len(body)}")
-        v = struct.unpack("> 12f", body)
-        m[:3, :3] = np.array(v[:9]).reshape(3, 3).T
-        m[:3, 3] = v[9:]
-    else:
-        if len(body) not in (24, 28):
-            raise ValueError(f"a POSITION body with orientation is 24 or 28 bytes, got {len(body)}")
-        v = struct.unpack(f"> {len(body) // 4}f", body)
-        q = v[3:] if len(v) == 7 else (*v[3:6], np.sqrt(max(0.0, 1.0 - sum(x * x for x in v[3:6]))))
-        if not np.all(np.isfinite(v)) or not np.linalg.norm(q) > 0:
-            raise ValueError("the position or quaternion is not finite")
-        m[:3, :3] = _quat_matrix(*q)
-        m[:3, 3] = v[:3]
-    if not _rigid(m):
-        raise ValueError("the transform is not rigid or not finite")
-    return m
 
 
 class IGTLClientTracker:
