@@ -55,3 +55,38 @@ def test_importing_the_stage_loads_no_heavy_library():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def _views_per_marker(cap, tol_px=1.0):
+    """For each marker, the views with a detected disc within ``tol_px`` of its analytic projection."""
+    from carmnav.geometry import invert
+    from carmnav.reconstruction import detect_markers
+
+    k = cap.intrinsics
+    count = np.zeros(len(cap.markers_tracker), int)
+    for i, im in enumerate(cap.images):
+        cam = invert(cap.tracker_from_camera[i])
+        uv = k.project(cap.markers_tracker @ cam[:3, :3].T + cam[:3, 3])
+        for d in detect_markers(im, i):
+            e = np.linalg.norm(uv - d.uv, axis=1)
+            count[np.argmin(e)] += e.min() < tol_px
+    return count
+
+
+def test_the_default_sweep_sees_every_marker_from_three_views_the_plain_orbital_one_does_not(phantom):
+    kw = dict(n_images=16, width=320, height=240)
+    wide = _views_per_marker(simulate_capture(phantom, CaptureConfig(**kw)))
+    plain = _views_per_marker(simulate_capture(phantom, CaptureConfig(orbital_range_deg=(-35, 35),
+                                                                      cart_shift_mm_per_deg=0.0, **kw)))
+    assert np.all(wide >= 3), wide
+    assert np.sum(plain < 3) >= 3, plain  # the flank markers, seen at grazing angles only
+
+
+def test_the_cart_moves_sideways_with_the_orbital_angle(phantom):
+    cap = simulate_capture(phantom, CaptureConfig(n_images=3, width=96, height=72, orbital_range_deg=(-40, 40),
+                                                  cart_shift_mm_per_deg=5.0))
+    assert np.allclose(cap.q[:, 0], [-200.0, 0.0, 200.0])
+    # base x is the tracker's +y in the demo room: the camera ends up 200 mm further out on either side
+    plain = simulate_capture(phantom, CaptureConfig(n_images=3, width=96, height=72, orbital_range_deg=(-40, 40),
+                                                    cart_shift_mm_per_deg=0.0))
+    assert np.allclose(cap.tracker_from_camera[:, 1, 3] - plain.tracker_from_camera[:, 1, 3], [-200, 0, 200])

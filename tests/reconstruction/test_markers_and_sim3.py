@@ -132,3 +132,59 @@ def test_collinear_camera_centres_are_refused():
     c = np.column_stack([np.linspace(0, 100, 6), np.zeros(6), np.zeros(6)])
     with pytest.raises(ReconstructionError, match="collinear"):
         robust_similarity(c, c / 10)
+
+
+def test_views_of_a_partly_hidden_disc_are_dropped_from_the_triangulation():
+    """Oblique views where the skin hides part of the disc pull its centroid off by pixels (measured on the
+    rendered flanks: 1-5 px); those views are dropped and the point comes from the others."""
+    k = Intrinsics(640, 480, 560.0, 560.0, 322.5, 237.5, (-0.08, 0.02, 4e-4, -3e-4))
+    rng = np.random.default_rng(8)
+    p = np.array([12.0, -30.0, 15.0])
+    poses = _cameras(8)
+    dets = []
+    for i, t in poses.items():
+        cam = np.linalg.inv(t)
+        uv = k.project((cam[:3, :3] @ p + cam[:3, 3])[None])[0] + rng.normal(0, 0.05, 2)
+        if i in (0, 1):
+            uv = uv + [0.0, 2.5]  # the lower edge of the disc hidden
+        dets.append(Detection(i, uv, 100.0, 1.0))
+    got, views, rms = triangulate_markers(dets, k, poses)
+    naive, _, _ = triangulate_markers(dets, k, poses, reject_px=np.inf)
+    assert len(got) == 1 and views[0] == 6 and rms[0] < 0.2
+    assert np.linalg.norm(got[0] - p) < 0.1 < np.linalg.norm(naive[0] - p)
+
+
+def _drifted(poses, deg_per_view):
+    """The tracked poses as an SfM model (scale 1/50, another frame) that bends: every further camera is turned
+    by ``deg_per_view`` more about the first camera's x axis."""
+    frame = from_rotvec([0.3, 0.2, -0.5], [4.0, -2.0, 9.0])
+    out = []
+    for n, p in enumerate(poses):
+        bend = from_rotvec([np.radians(deg_per_view * n), 0.0, 0.0])
+        q = frame @ bend @ p
+        q[:3, 3] /= 50.0
+        out.append(q)
+    return np.array(out)
+
+
+def _angle_residual_deg(tracked, model):
+    from carmnav.geometry import rotation_angle
+
+    t, s, _, res = similarity_from_poses(tracked, model)
+    rot = t[:3, :3] / s
+    ang = [np.degrees(rotation_angle((rot @ m[:3, :3]).T @ p[:3, :3])) for m, p in zip(model, tracked, strict=True)]
+    return float(np.sqrt(np.mean(res**2))), float(np.mean(ang))
+
+
+def test_drift_warning_fires_for_a_bent_model_and_not_for_tracker_noise():
+    from carmnav.reconstruction._reconstruct import drift_warning
+
+    rng = np.random.default_rng(9)
+    poses = np.array(list(_cameras(16).values()))
+    tracked = poses.copy()
+    for p in tracked:  # the issue's tracker: 0.5 mm / 0.1 deg per axis
+        p[:3, :3] = from_rotvec(rng.normal(0, np.radians(0.1), 3))[:3, :3] @ p[:3, :3]
+        p[:3, 3] += rng.normal(0, 0.5, 3)
+    assert drift_warning(*_angle_residual_deg(tracked, _drifted(poses, 0.0))) is None
+    warn = drift_warning(*_angle_residual_deg(tracked, _drifted(poses, 0.1)))  # 1.5 deg over the sweep
+    assert warn is not None and "capture more views" in warn

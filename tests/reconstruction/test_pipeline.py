@@ -1,7 +1,7 @@
-"""The whole stage on a small simulated sweep (10 views at 512x384 of the textured phantom): rendered once per
-module, reconstructed once, judged against the simulation's ground truth (true camera poses, marker centres,
-skin surface, the phantom's pose). The reconstruction sees only the images, the tracker's noisy poses and the
-intrinsics."""
+"""The whole stage on a small simulated sweep (16 views at 512x384 of the textured phantom along the default
+-45..50 deg sweep with the cart moving sideways): rendered once per module, reconstructed once, judged against
+the simulation's ground truth (true camera poses, marker centres, skin surface, the phantom's pose). The
+reconstruction sees only the images, the tracker's noisy poses and the intrinsics."""
 
 import json
 
@@ -33,7 +33,7 @@ def phantom():
 
 @pytest.fixture(scope="module")
 def capture(phantom):
-    return simulate_capture(phantom, CaptureConfig(n_images=10, width=512, height=384, seed=3))
+    return simulate_capture(phantom, CaptureConfig(n_images=16, width=512, height=384, seed=3))
 
 
 @pytest.fixture(scope="module")
@@ -71,15 +71,19 @@ def test_tracker_noise_is_what_was_asked(capture):
 
 
 def test_every_view_is_registered_and_the_cameras_are_refined(model, scores):
-    assert model.report["sfm"]["registered"] == 10
-    assert scores["cameras"]["centre_error_mm_mean"] < 0.6  # the tracker's own error is 0.87 mm rms (3D)
-    assert scores["cameras"]["angle_error_deg_mean"] < 0.1
+    assert model.report["sfm"]["registered"] == 16
+    # the tracker's own error is 0.87 mm rms (3D). At this small size the wide sweep's SfM bends a little: 0.71 mm
+    # and 0.11 deg mean measured here (the plain -35..35 deg sweep: 0.45 mm, 0.07 deg; the benchmark's 24 views at
+    # 800x600: about 0.2 mm, 0.03 deg)
+    assert scores["cameras"]["centre_error_mm_mean"] < 0.8
+    assert scores["cameras"]["angle_error_deg_mean"] < 0.15
     assert 0.3 < model.report["sim3"]["centre_residual_mm"]["rms"] < 1.5
+    assert model.report["warnings"] == []  # no drift warning on a good sweep
 
 
 def test_marker_distances_as_the_papers_fig14(scores):
     m = scores["markers"]
-    assert m["found"] >= 6
+    assert m["found"] == 11  # the flank markers too (the wide sweep with the cart moving sideways)
     assert m["distance_error_mm_mean"] < 0.5 and m["distance_error_mm_max"] < 1.0  # paper: 2.16 mm mean
     assert max(m["position_error_mm"].values()) < 2.5  # every named marker is the right one
 

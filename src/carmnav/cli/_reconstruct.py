@@ -16,8 +16,11 @@ def register(app: typer.Typer) -> None:
         images: int = typer.Option(24, "--images", help="Views along the orbital sweep."),
         width: int = typer.Option(800, "--width", help="Image width, px."),
         height: int = typer.Option(600, "--height", help="Image height, px."),
-        orbital_deg: tuple[float, float] = typer.Option((-35.0, 35.0), "--orbital-deg",
+        orbital_deg: tuple[float, float] = typer.Option((-45.0, 50.0), "--orbital-deg",
                                                         help="Orbital joint sweep, first and last view, deg."),
+        cart_shift: float = typer.Option(6.0, "--cart-shift-mm-per-deg", help="The cart moves sideways by this "
+                                         "many mm per degree of orbital angle, so the sweep's ends see the flanks "
+                                         "(0: a plain orbital sweep)."),
         texture: str = typer.Option("textured", "--texture", help="Skin: textured, or weak (low contrast, "
                                     "slightly specular)."),
         tracker_sigma_mm: float = typer.Option(0.5, "--tracker-sigma-mm", help="Tracker position noise, mm."),
@@ -32,7 +35,8 @@ def register(app: typer.Typer) -> None:
         from carmnav.phantom import make_phantom
         from carmnav.reconstruction import CaptureConfig, simulate_capture
 
-        cfg = CaptureConfig(n_images=images, orbital_range_deg=tuple(orbital_deg), width=width, height=height,
+        cfg = CaptureConfig(n_images=images, orbital_range_deg=tuple(orbital_deg), cart_shift_mm_per_deg=cart_shift,
+                            width=width, height=height,
                             texture=texture, tracker_sigma_mm=tracker_sigma_mm, tracker_sigma_deg=tracker_sigma_deg,
                             seed=seed)
         cfg.validate()
@@ -106,3 +110,5 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"{out}: {r['sfm']['registered']}/{r['n_images']} images registered, camera centre residual "
                    f"{r['sim3']['centre_residual_mm']['rms']:.2f} mm rms, {len(model.markers)} markers"
                    + (f", {len(model.points)} dense points" if not no_dense else ""))
+        for w in r.get("warnings", []):
+            typer.echo(f"carmnav: warning: {w}", err=True)

@@ -60,7 +60,9 @@ def run(ctx: DemoContext) -> StageResult:
     from carmnav.reconstruction import CaptureConfig, evaluate, reconstruct, simulate_capture
 
     ph = ctx.state.get("phantom") or make_phantom(ctx.seed)
-    cfg = CaptureConfig(n_images=6, width=320, height=240, seed=ctx.seed) if ctx.quick else \
+    # quick: 6 views are too few for the wide flank-seeing sweep (19 deg steps); a plain orbital sweep instead
+    cfg = CaptureConfig(n_images=6, width=320, height=240, orbital_range_deg=(-35.0, 35.0), cart_shift_mm_per_deg=0.0,
+                        seed=ctx.seed) if ctx.quick else \
         CaptureConfig(n_images=16, width=640, height=480, seed=ctx.seed)
     cap = simulate_capture(ph, cfg)
     model = reconstruct(cap.images, cap.tracked, cap.intrinsics, marker_set=(cap.marker_ids, cap.markers_tracker),

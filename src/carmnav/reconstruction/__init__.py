@@ -32,11 +32,21 @@ from carmnav.reconstruction._markers import (
     match_markers,
     triangulate_markers,
 )
-from carmnav.reconstruction._reconstruct import MIN_IMAGES, AppearanceModel, load_images, reconstruct
+from carmnav.reconstruction._reconstruct import (
+    DRIFT_ANGLE_DEG,
+    DRIFT_CENTRE_RMS_MM,
+    MIN_IMAGES,
+    AppearanceModel,
+    drift_warning,
+    load_images,
+    reconstruct,
+)
 from carmnav.reconstruction._sfm import ReconstructionError, robust_similarity, similarity_from_poses
 from carmnav.reconstruction._surface_ct import SurfaceRegistration, ct_fiducials, register_surface_to_ct
 
 __all__ = [
+    "DRIFT_ANGLE_DEG",
+    "DRIFT_CENTRE_RMS_MM",
     "MIN_IMAGES",
     "TEXTURES",
     "AppearanceModel",
@@ -46,6 +56,7 @@ __all__ = [
     "SurfaceRegistration",
     "ct_fiducials",
     "detect_markers",
+    "drift_warning",
     "distance_errors_from_first",
     "evaluate",
     "load_images",

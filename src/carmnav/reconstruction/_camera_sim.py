@@ -1,5 +1,8 @@
 """Simulated gantry camera: colour images of the phantom's textured skin, the table and the 11 retro-reflective
-markers, from a video camera on the C-arm's detector housing, posed by the kinematics (FK) for an orbital sweep.
+markers, from a video camera on the C-arm's detector housing, posed by the kinematics (FK) for an orbital sweep
+(-45..50 deg by default) during which the cart moves sideways with the orbital angle (6 mm/deg), so that the
+camera at the sweep's ends looks at the flanks from the side (a plain orbital sweep sees the flank markers at
+grazing angles only).
 
 Rendering is a CPU ray cast (Open3D ``RaycastingScene``) through each pixel's ray of the distorted lens
 (:meth:`Intrinsics.rays`), with a ring light at the camera: Lambert shading, optional Phong highlight (the
@@ -58,12 +61,14 @@ class CaptureConfig:
     """n_images : views along the sweep; orbital_range_deg : the orbital joint's sweep (edge value, degrees);
     width, height : image size, px; texture : 'textured' or 'weak'; noise_sigma : sensor noise (grey levels,
     0..255); tracker_sigma_mm, tracker_sigma_deg : the tracker's position and angle noise of each camera pose;
-    lift_mm : lift reading during the sweep (0 puts the isocentre nearest the table); specular : strength of the
+    lift_mm : lift reading during the sweep (0 puts the isocentre nearest the table); cart_shift_mm_per_deg : the
+    C-arm's cart moves sideways (base x, towards the camera's side) by this many mm per degree of orbital angle,
+    so that the camera at the sweep's ends looks at the flanks (0: a plain orbital sweep); specular : strength of the
     skin's highlight (ring light, Phong exponent 40; default 0.25 for 'weak', 0 for 'textured'); seed : noise
     seed."""
 
     n_images: int = 24
-    orbital_range_deg: tuple[float, float] = (-35.0, 35.0)
+    orbital_range_deg: tuple[float, float] = (-45.0, 50.0)
     width: int = 800
     height: int = 600
     texture: str = "textured"
@@ -71,6 +76,7 @@ class CaptureConfig:
     tracker_sigma_mm: float = 0.5
     tracker_sigma_deg: float = 0.1
     lift_mm: float = 0.0
+    cart_shift_mm_per_deg: float = 6.0
     specular: float | None = None
     seed: int = 0
 
@@ -251,7 +257,9 @@ def simulate_capture(phantom, config: CaptureConfig | None = None, device="arcad
     k = intrinsics or default_intrinsics(cfg.width, cfg.height)
     q = np.tile(dev.home, (cfg.n_images, 1))
     q[:, 3] = cfg.lift_mm
-    q[:, 7] = np.radians(np.linspace(*cfg.orbital_range_deg, cfg.n_images))
+    orbital_deg = np.linspace(*cfg.orbital_range_deg, cfg.n_images)
+    q[:, 7] = np.radians(orbital_deg)
+    q[:, 0] = dev.home[0] + cfg.cart_shift_mm_per_deg * orbital_deg
     if not np.all(dev.within_limits(q)):
         raise InputError(f"the orbital sweep {cfg.orbital_range_deg} deg (lift {cfg.lift_mm} mm) leaves the "
                          f"{dev.name} joint limits; narrow it")

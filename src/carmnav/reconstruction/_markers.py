@@ -103,11 +103,46 @@ def _refine(p0, obs, intrinsics, tracker_from_camera):
     return r.x, float(np.sqrt(np.mean(r.fun.reshape(-1, 2) ** 2 * 2)))
 
 
+def _residuals_px(p, ks, detections, intrinsics, tracker_from_camera):
+    """Reprojection residual (px) of point ``p`` (tracker frame) in each detection of ``ks``."""
+    cams = [np.linalg.inv(tracker_from_camera[detections[k].image]) for k in ks]
+    pc = np.array([c[:3, :3] @ p + c[:3, 3] for c in cams])
+    return np.linalg.norm(intrinsics.project(pc) - np.array([detections[k].uv for k in ks]), axis=1)
+
+
+def _refine_robust(ks, o, d, detections, intrinsics, tracker_from_camera, min_views, reject_px):
+    """The marker from the views ``ks`` that agree: the largest set of views whose reprojection residuals stay
+    within ``reject_px`` of a two-view point (every pair tried), refined on the reprojection error, then the
+    worst view dropped while above ``reject_px`` (a disc partly hidden by the skin at an oblique view: its
+    centroid is pulled off the sphere's centre by pixels), keeping >= ``min_views``. Returns (point, rms, ks)."""
+    ks = np.asarray(ks)
+    if np.isfinite(reject_px) and len(ks) > min_views:
+        best = ks
+        best_n = 0
+        for a, b in combinations(range(len(ks)), 2):
+            p2 = _nearest_point(o[ks[[a, b]]], d[ks[[a, b]]])
+            inl = _residuals_px(p2, ks, detections, intrinsics, tracker_from_camera) < 2 * reject_px
+            if inl.sum() > best_n:
+                best, best_n = ks[inl], int(inl.sum())
+        if best_n >= min_views:
+            ks = best
+    p0 = _nearest_point(o[ks], d[ks])
+    while True:
+        p, r = _refine(p0, [(detections[k].image, detections[k].uv) for k in ks], intrinsics, tracker_from_camera)
+        res = _residuals_px(p, ks, detections, intrinsics, tracker_from_camera)
+        worst = int(np.argmax(res))
+        if len(ks) <= min_views or res[worst] <= reject_px:
+            return p, r, ks
+        ks = np.delete(ks, worst)
+        p0 = p
+
+
 def triangulate_markers(detections: list[Detection], intrinsics: Intrinsics, tracker_from_camera,
-                        min_views: int = 3, ray_tol_mm: float = 2.0):
+                        min_views: int = 3, ray_tol_mm: float = 2.0, reject_px: float = 0.4):
     """Marker centres (K, 3) in the tracker frame, mm, from 2D detections in several images: rays are grouped
     greedily around the candidate (closest point of a ray pair) that the most images' rays pass within
-    ``ray_tol_mm`` of (one ray per image), triangulated by least squares and refined on the reprojection error.
+    ``ray_tol_mm`` of (one ray per image), triangulated by least squares and refined on the reprojection error,
+    dropping views whose residual stays above ``reject_px`` (discs partly hidden at oblique views).
     Returns (points (K, 3), views (K,) count, reprojection rms (K,) px)."""
     if not detections:
         return np.zeros((0, 3)), np.zeros(0, int), np.zeros(0)
@@ -152,9 +187,9 @@ def triangulate_markers(detections: list[Detection], intrinsics: Intrinsics, tra
         for k in near[np.argsort(dist[best][near])]:
             chosen.setdefault(img[k], k)
         ks = np.array(list(chosen.values()))
-        p0 = _nearest_point(o[ks], d[ks])
-        p, r = _refine(p0, [(detections[k].image, detections[k].uv) for k in ks], intrinsics, tracker_from_camera)
-        used[ks] = True
+        p, r, kept = _refine_robust(ks, o, d, detections, intrinsics, tracker_from_camera, min_views, reject_px)
+        used[ks] = True  # the dropped views saw this marker too: they must not seed another
+        ks = kept
         points.append(p)
         views.append(len(ks))
         rms.append(r)

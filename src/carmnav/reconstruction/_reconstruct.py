@@ -15,9 +15,14 @@ from carmnav.errors import InputError
 from carmnav.reconstruction._intrinsics import Intrinsics
 from carmnav.reconstruction._sfm import ReconstructionError, run_sfm, similarity_from_poses
 
-__all__ = ["AppearanceModel", "reconstruct", "MIN_IMAGES", "load_images", "STEPS"]
+__all__ = ["AppearanceModel", "reconstruct", "MIN_IMAGES", "load_images", "STEPS", "DRIFT_CENTRE_RMS_MM",
+           "DRIFT_ANGLE_DEG", "drift_warning"]
 
 MIN_IMAGES = 5
+#: SfM drift bounds: above either, the report warns that the model bends away from the tracked path. A tracker of
+#: 0.5 mm / 0.1 deg per axis gives about 0.9 mm rms at the camera centres and 0.16 deg mean angle residual.
+DRIFT_CENTRE_RMS_MM = 2.0
+DRIFT_ANGLE_DEG = 0.3
 STEPS = ("features and SfM", "metric scale (Sim3)", "markers", "dense points", "mesh", "surface to CT")
 
 
@@ -86,6 +91,19 @@ class AppearanceModel:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         return out
+
+
+def drift_warning(centre_rms_mm: float, angle_mean_deg: float) -> str | None:
+    """The warning (None when fine) for an SfM model that bends away from the tracked camera path: the Sim3's
+    residual at the camera centres (rms, mm) above :data:`DRIFT_CENTRE_RMS_MM` or the mean angle between the
+    refined and the tracked camera orientations (deg) above :data:`DRIFT_ANGLE_DEG`."""
+    if centre_rms_mm <= DRIFT_CENTRE_RMS_MM and angle_mean_deg <= DRIFT_ANGLE_DEG:
+        return None
+    return (f"structure from motion drifted: the camera centres are {centre_rms_mm:.2f} mm rms (bound "
+            f"{DRIFT_CENTRE_RMS_MM} mm) and the camera angles {angle_mean_deg:.2f} deg mean (bound {DRIFT_ANGLE_DEG} "
+            "deg) from the tracked ones, more than the tracker's noise; the model may be bent: capture more views "
+            "(smaller steps), at a higher resolution, or of a better textured surface (drape texture, skin marker "
+            "pen), and check the tracker's calibration")
 
 
 def _umask() -> int:
@@ -157,7 +175,7 @@ def reconstruct(images, tracked_camera_poses, intrinsics: Intrinsics, *, names=N
     _check_inputs(images, poses, intrinsics)
     n = len(images)
     names = list(names) if names is not None else [f"img_{i:03d}.png" for i in range(n)]
-    report: dict = {"n_images": n, "width": intrinsics.width, "height": intrinsics.height}
+    report: dict = {"n_images": n, "width": intrinsics.width, "height": intrinsics.height, "warnings": []}
 
     def step(name):
         if progress is not None:
@@ -177,7 +195,7 @@ def reconstruct(images, tracked_camera_poses, intrinsics: Intrinsics, *, names=N
         sfm = run_sfm(paths, intrinsics, wd, seed=seed)
     idx = sorted(sfm.model_from_camera)
     report["sfm"] = {"registered": len(idx), "sparse_points": len(sfm.points_model),
-                     "reprojection_error_px": sfm.reprojection_error_px}
+                     "reprojection_error_px": sfm.reprojection_error_px, "times_s": sfm.times_s}
     if len(idx) < max(3, n // 2):
         raise ReconstructionError(f"structure from motion registered only {len(idx)} of {n} images; the views "
                                   "overlap too little or show too little texture: take more views, closer together")
@@ -201,6 +219,9 @@ def reconstruct(images, tracked_camera_poses, intrinsics: Intrinsics, *, names=N
                       "centre_residual_mm": {"mean": float(res.mean()), "max": float(res.max()),
                                              "rms": float(np.sqrt(np.mean(res**2)))},
                       "rotation_residual_deg": {"mean": float(ang.mean()), "max": float(ang.max())}}
+    warn = drift_warning(report["sim3"]["centre_residual_mm"]["rms"], float(ang.mean()))
+    if warn:
+        report["warnings"].append(warn)
 
     step(STEPS[2])
     dets = [d for i in idx for d in detect_markers(images[i], i)]
@@ -215,6 +236,7 @@ def reconstruct(images, tracked_camera_poses, intrinsics: Intrinsics, *, names=N
     elif len(mk) < 3:
         report["markers"]["warning"] = ("fewer than 3 markers triangulated from >= 3 views: keep the markers in "
                                         "view of more images (or use more, larger retro-reflective markers)")
+        report["warnings"].append(report["markers"]["warning"])
 
     pts = np.zeros((0, 3))
     cols = np.zeros((0, 3), np.uint8)

@@ -23,7 +23,8 @@ class ReconstructionError(InputError):
 @dataclass(frozen=True, eq=False)
 class SfmResult:
     """model_from_camera : {image index: (4, 4) rigid}, model frame (arbitrary scale); points_model : (N, 3);
-    colors : (N, 3) uint8; track_lengths : (N,); reprojection_error_px : mean over the model."""
+    colors : (N, 3) uint8; track_lengths : (N,); reprojection_error_px : mean over the model; times_s : wall
+    seconds of feature extraction, matching and mapping."""
 
     model_from_camera: dict
     points_model: np.ndarray
@@ -32,15 +33,21 @@ class SfmResult:
     reprojection_error_px: float
     n_registered: int
     reconstruction: object = None
+    times_s: dict | None = None
 
 
-def run_sfm(image_paths: list[Path], intrinsics: Intrinsics, workdir: Path, exhaustive_max: int = 40,
-            max_features: int = 3000, peak_threshold: float = 0.002, dsp: bool = False,
-            seed: int = 0) -> SfmResult:
-    """SIFT features, matching (exhaustive up to ``exhaustive_max`` images, else sequential with overlap 10) and
+def run_sfm(image_paths: list[Path], intrinsics: Intrinsics, workdir: Path, exhaustive_max: int = 12,
+            max_features: int = 2000, peak_threshold: float = 0.002, dsp: bool = False,
+            seed: int = 0, sequential_overlap: int = 6) -> SfmResult:
+    """SIFT features, matching (exhaustive up to ``exhaustive_max`` images, else sequential with
+    ``sequential_overlap`` neighbours) and
     incremental mapping with the intrinsics fixed (OpenCV model, COLMAP's +0.5 px principal-point shift)."""
+    import time
+
     import pycolmap
 
+    times = {}
+    t0 = time.perf_counter()
     pycolmap.logging.minloglevel = 2  # warnings and errors only (COLMAP logs every step at INFO)
     workdir = Path(workdir)
     db = workdir / "database.db"
@@ -56,15 +63,17 @@ def run_sfm(image_paths: list[Path], intrinsics: Intrinsics, workdir: Path, exha
     extraction.num_threads = 2
     pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
+    times["features"] = time.perf_counter() - t0
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = 2
     if len(names) <= exhaustive_max:
         pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
     else:
         pairing = pycolmap.SequentialPairingOptions()
-        pairing.overlap = 10
+        pairing.overlap = sequential_overlap
         pycolmap.match_sequential(db, matching_options=matching, pairing_options=pairing,
                                   device=pycolmap.Device.cpu)
+    times["matching"] = time.perf_counter() - t0 - times["features"]
     opts = pycolmap.IncrementalPipelineOptions()
     opts.ba_refine_focal_length = False
     opts.ba_refine_principal_point = False
@@ -78,6 +87,7 @@ def run_sfm(image_paths: list[Path], intrinsics: Intrinsics, workdir: Path, exha
     out = workdir / "sparse"
     out.mkdir(exist_ok=True)
     models = pycolmap.incremental_mapping(db, image_dir, out, options=opts)
+    times["mapping"] = time.perf_counter() - t0 - times["features"] - times["matching"]
     if not models:
         raise ReconstructionError("structure from motion found no initial image pair: the images overlap too "
                                   "little or show too little texture; capture more views with smaller steps "
@@ -95,7 +105,7 @@ def run_sfm(image_paths: list[Path], intrinsics: Intrinsics, workdir: Path, exha
     cols = np.array([p.color for p in rec.points3D.values()], dtype=np.uint8).reshape(-1, 3)
     tl = np.array([p.track.length() for p in rec.points3D.values()], dtype=int)
     return SfmResult(model_from_camera, pts, cols, tl, float(rec.compute_mean_reprojection_error()),
-                     len(model_from_camera), rec)
+                     len(model_from_camera), rec, times)
 
 
 def _rotation_mean(rots: np.ndarray) -> np.ndarray:

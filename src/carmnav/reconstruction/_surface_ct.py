@@ -81,7 +81,7 @@ def register_surface_to_ct(points_tracker, ct_skin, markers_tracker=None, marker
         marker_rms = m.rms_mm
         how = "markers"
     else:
-        feat = reg.KDTreeSearchParamHybrid(radius=5 * voxel_mm, max_nn=100)
+        feat = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel_mm, max_nn=100)
         fs = reg.compute_fpfh_feature(src, feat)
         fd = reg.compute_fpfh_feature(dst, feat)
         o3d.utility.random.seed(seed)
