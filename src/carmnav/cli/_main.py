@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "carmnav.cli._guide",
     "carmnav.cli._motion",
     "carmnav.cli._view",
+    "carmnav.cli._experiment",
     "carmnav.cli._demo",
 )
 

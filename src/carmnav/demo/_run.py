@@ -24,6 +24,7 @@ DEMO_STAGES = (
     "carmnav.demo._stage_kinematics",
     "carmnav.demo._stage_planning",
     "carmnav.demo._stage_guidance",
+    "carmnav.demo._stage_experiment",
     "carmnav.demo._stage_scene",
 )
 

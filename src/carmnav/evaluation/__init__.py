@@ -7,6 +7,8 @@
 - :func:`connect` the client; a scheduler that does not answer is an :class:`~carmnav.errors.InputError`.
 - :func:`phantom_registration_case` / :func:`phantom_registration_cases`: registration of the phantom's L3 from
   seeded offsets, as a case function.
+- :func:`positioning_case` / :func:`positioning_cases`: one run of the paper's positioning experiment (setting 1
+  manual, 2 IK with the base fixed, 3 IK with 8 DoF) in the simulated room of :mod:`carmnav.sim`.
 dask and distributed are imported only when a batch runs (extra ``evaluation``). See docs/evaluation.md.
 """
 
@@ -19,16 +21,22 @@ from carmnav.evaluation._harness import (
     read_results,
     run_cases,
 )
+from carmnav.evaluation._positioning import SETTINGS as POSITIONING_SETTINGS
+from carmnav.evaluation._positioning import plan_for_cases, positioning_case, positioning_cases
 from carmnav.evaluation._registration import phantom_registration_case, phantom_registration_cases
 
 __all__ = [
     "CASES_FOLDER",
     "MERGED_FILE",
+    "POSITIONING_SETTINGS",
     "BatchResult",
     "CaseRecord",
     "connect",
     "phantom_registration_case",
     "phantom_registration_cases",
+    "plan_for_cases",
+    "positioning_case",
+    "positioning_cases",
     "read_results",
     "run_cases",
 ]
