@@ -81,6 +81,32 @@ def _quat_matrix(x, y, z, w) -> np.ndarray:
     return Rotation.from_quat([x, y, z, w]).as_matrix()
 
 
+def recv_exact(sock, n: int, started: bool, stop, body_timeout_s: float) -> bytes | None:
+    """n bytes from ``sock``, or None on a closed connection, when ``stop`` (a threading.Event) is set, or when a
+    message (``started``, or once its first bytes came) stalls for ``body_timeout_s`` seconds. Polls every 0.2 s."""
+    import select
+
+    buf = bytearray()
+    t_last = time.monotonic()
+    while len(buf) < n:
+        if stop.is_set():
+            return None
+        ready, _, _ = select.select([sock], [], [], 0.2)
+        if not ready:
+            if (started or buf) and time.monotonic() - t_last > body_timeout_s:
+                return None
+            continue
+        try:
+            chunk = sock.recv(min(n - len(buf), 1 << 20))
+        except OSError:
+            return None
+        if not chunk:
+            return None
+        buf += chunk
+        t_last = time.monotonic()
+    return bytes(buf)
+
+
 def decode_pose(version: int, message_type: str, body: bytes) -> np.ndarray | None:
     """The rigid 4x4 (mm) of a TRANSFORM (48-byte body) or POSITION (24 or 28 bytes: position and quaternion)
     message body; None for any other message type. Version 2 bodies lose their extended header and metadata
@@ -212,26 +238,7 @@ class IGTLServer:
 
     # --- receiving -------------------------------------------------------------------------------------------
     def _recv_exact(self, conn, n: int, started: bool) -> bytes | None:
-        """n bytes, or None on a closed connection, a stop, or a stalled message."""
-        buf = bytearray()
-        t_last = time.monotonic()
-        conn.settimeout(0.2)
-        while len(buf) < n:
-            if self._stop.is_set():
-                return None
-            try:
-                chunk = conn.recv(min(n - len(buf), 1 << 20))
-            except TimeoutError:
-                if (started or buf) and time.monotonic() - t_last > self.body_timeout_s:
-                    return None
-                continue
-            except OSError:
-                return None
-            if not chunk:
-                return None
-            buf += chunk
-            t_last = time.monotonic()
-        return bytes(buf)
+        return recv_exact(conn, n, started, self._stop, self.body_timeout_s)
 
     def _client_loop(self, conn) -> None:
         crc64 = self._pyigtl.messages.CRC64

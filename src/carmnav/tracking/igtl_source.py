@@ -21,7 +21,6 @@ At most 64 device names are kept. Frames: the sender's tracker frame, mm.
 
 from __future__ import annotations
 
-import select
 import socket
 import struct
 import threading
@@ -43,6 +42,7 @@ from carmnav.tracking.igtl import (
     _pyigtl,
     _Stats,
     decode_pose,
+    recv_exact,
 )
 
 __all__ = ["IGTLClientTracker", "decode_pose", "parse_url"]
@@ -166,26 +166,7 @@ class IGTLClientTracker:
             self._stop.wait(self.reconnect_s)
 
     def _recv_exact(self, sock, n: int, started: bool) -> bytes | None:
-        """n bytes, or None on a closed connection, a stop, or a message stalled for body_timeout_s."""
-        buf = bytearray()
-        t_last = time.monotonic()
-        while len(buf) < n:
-            if self._stop.is_set():
-                return None
-            ready, _, _ = select.select([sock], [], [], 0.2)
-            if not ready:
-                if (started or buf) and time.monotonic() - t_last > self.body_timeout_s:
-                    return None
-                continue
-            try:
-                chunk = sock.recv(min(n - len(buf), 1 << 20))
-            except OSError:
-                return None
-            if not chunk:
-                return None
-            buf += chunk
-            t_last = time.monotonic()
-        return bytes(buf)
+        return recv_exact(sock, n, started, self._stop, self.body_timeout_s)
 
     def _receive(self, sock) -> str:
         """Read messages until the connection ends; returns why it ended."""
