@@ -1,4 +1,4 @@
-"""``run_demo``: every stage that exists, in pipeline order, on the built-in phantom."""
+"""``run_demo``: every stage that exists, in pipeline order, on the built-in phantom or on a user's CT."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from carmnav.demo._context import DemoContext
+from carmnav.demo._context import demo_context
 from carmnav.io import atomic_write, ensure_folder, write_json
 from carmnav.report import Report, Section
 
@@ -52,16 +52,25 @@ def warm_up() -> float:
     return time.perf_counter() - t0
 
 
-def run_demo(out_dir, seed: int = 0, quick: bool = False, progress: bool = True) -> dict:
+def run_demo(out_dir, seed: int = 0, quick: bool = False, progress: bool = True, ct=None, roi: str | None = None,
+             labels=None) -> dict:
     """Run the demo into ``out_dir``; writes ``report.html`` and ``results.json`` and returns the results.
+
+    ct : a CT file to run on instead of the phantom (labels: its label map, default labels.nii.gz beside it);
+    roi : the vertebra to image (default vertebrae_L3). They are checked before anything runs
+    (:func:`carmnav.demo._context.demo_context`: an InputError for a missing file, labels of another grid, a ROI
+    not in the labels).
 
     The compiled kernels are warmed up first (:func:`warm_up`, timed separately), so each stage's ``time_s`` is
     its warm run time."""
     out = Path(out_dir)
+    ctx = demo_context(out, seed=seed, quick=quick, ct=ct, roi=roi, labels=labels)
     ensure_folder(out, "demo output folder")
-    ctx = DemoContext(out, seed=seed, quick=quick)
-    report = Report("carmnav demo: the pipeline on the synthetic spine phantom")
+    subject = "the synthetic spine phantom" if ct is None else f"the CT {Path(ct).name}, {ctx.roi}"
+    report = Report(f"carmnav demo: the pipeline on {subject}")
     results: dict = {"seed": seed, "quick": quick, "warm_up_s": None, "stages": {}}
+    if ct is not None:
+        results["subject"] = {"ct": str(ct), "labels": None if labels is None else str(labels), "roi": ctx.roi}
     modules = [importlib.import_module(m) for m in DEMO_STAGES]
 
     def _one(mod):

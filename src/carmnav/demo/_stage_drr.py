@@ -1,6 +1,6 @@
-"""Demo stage: DRRs of the phantom in the demo room (the AP and lateral views of ``carmnav.planning``), timed
-warm, the fast kernel checked against the exact renderer and compared with the Joseph kernel, and a simulated
-X-ray (Poisson noise and scatter) for the stages after it."""
+"""Demo stage: DRRs of the subject (phantom or CT) in the demo room (the AP and lateral views of
+``carmnav.planning``), timed warm, the fast kernel checked against the exact renderer and compared with the
+Joseph kernel, and a simulated X-ray (Poisson noise and scatter) for the stages after it."""
 
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ def run(ctx: DemoContext) -> StageResult:
 
     ph = ctx.state["phantom"]
     room = default_room(ph, detector_px=128 if ctx.quick else 256, pixel_mm=2.4 if ctx.quick else 1.2)
-    c_tr = apply(room.tracker_from_ct, roi(ph.labels, "vertebrae_L3").centre_ct)
+    c_tr = apply(room.tracker_from_ct, roi(ph.labels, ctx.roi).centre_ct)
     vol = prepare(ph.volume)
     images = []
     timing = {}
@@ -92,8 +92,8 @@ def run(ctx: DemoContext) -> StageResult:
         }))
     section = Section(
         "Digitally reconstructed radiographs",
-        text=(f"Line integrals of mu through the phantom on a {rows}x{cols} detector at SDD "
-              f"{room.imager.sdd_mm:g} mm, source 600 mm from L3, in the views of carmnav.planning: "
+        text=(f"Line integrals of mu through the {ctx.subject_word} on a {rows}x{cols} detector at SDD "
+              f"{room.imager.sdd_mm:g} mm, source 600 mm from {ctx.roi_short}, in the views of carmnav.planning: "
               f"{VIEWS['ap']} and {VIEWS['lateral']}. Times are medians of {REPEATS} calls after a warm-up call "
               "(no JIT compilation or layout building in them).\n\n"
               "What is compared: 'fast' (the default) and 'exact' (Siddon) are two implementations of the same "

@@ -96,7 +96,7 @@ def run(ctx: DemoContext, *, n: int | None = None, workers: int = 1, processes: 
     factor = 2 * DETECTOR_FACTOR if ctx.quick else DETECTOR_FACTOR
     spec = room_spec(truth, room0.table_min_mm, room0.table_max_mm, demo_base_pose(), phantom_seed=ctx.seed,
                      phantom_spacing_mm=ph.config.spacing_mm, detector_factor=factor)
-    centre = roi(ph.labels, "vertebrae_L3").centre_ct
+    centre = roi(ph.labels, ctx.roi).centre_ct
     sections = {"registration": {"registered": "tracker_from_ct" in ctx.state, **_pose_error(t_reg, truth, centre)},
                 "plan": {"source_pose": plan["source_pose"], "distance_mm": plan.get("distance_mm")}}
     if "tracker_from_ct_surface" in ctx.state:

@@ -1,15 +1,16 @@
-"""Demo stage: plan the AP view of L3 with the surgeon's hand near the beam, on the Arcadis Varic model."""
+"""Demo stage: plan the AP view of the ROI (``ctx.roi``, L3 by default) with the surgeon's hand near the beam, on
+the Arcadis Varic model."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from carmnav.demo._context import DemoContext, StageResult
+from carmnav.demo._context import DEFAULT_ROI, DemoContext, StageResult
 from carmnav.demo._room import default_room, demo_base_pose
 from carmnav.report import Section, image_panel
 
 NAME = "planning"
-ROI = "vertebrae_L3"
+ROI = DEFAULT_ROI  # the default label; a run aims at ctx.roi
 
 
 def _environment(ph, room, t_base, table, hand):
@@ -43,13 +44,14 @@ def run(ctx: DemoContext) -> StageResult:
     )
 
     ph = ctx.state["phantom"]
+    roi_name = ctx.roi  # the label to image
     room = default_room(ph)
     # The planner works with the registered CT pose when registration ran, else with the true one.
     t_ct = ctx.state.get("tracker_from_ct", room.tracker_from_ct)
     device = load_device("arcadis-varic")
     t_base = demo_base_pose()
     pts, nrm = surface_from_mesh(ph.skin_mesh(), room.tracker_from_ct)
-    centre = roi(ph.labels, ROI).centre_ct
+    centre = roi(ph.labels, roi_name).centre_ct
     c_tr = apply(t_ct, centre)
     # the surgeon's hand and forearm above the back, reaching towards the ROI
     hand = Hand(c_tr + [40, 90, 135], c_tr + [200, 300, 215], radius_mm=40, name="right hand")
@@ -57,7 +59,7 @@ def run(ctx: DemoContext) -> StageResult:
     common = dict(hands=[hand], surface_points_mm=pts, surface_normals=nrm, table=table, near_mm=300.0,
                   far_mm=450.0, device=device, tracker_from_base=t_base, current_q=device.home,
                   environment=_environment(ph, room, t_base, table, hand))
-    req = request_for_roi(ph.labels, ROI, t_ct, device.projector(np.eye(4)), view="ap", **common)
+    req = request_for_roi(ph.labels, roi_name, t_ct, device.projector(np.eye(4)), view="ap", **common)
     # the Arcadis Varic images through a round image intensifier: a circular cone. The first call compiles the
     # kinematics kernels (numba JIT): it is timed on its own and the plans shown are the warm calls after it.
     cold_s = plan_view(req, method="optimal", cone="circular").time_s
@@ -70,10 +72,10 @@ def run(ctx: DemoContext) -> StageResult:
         # cases (registration's covariance_calibrated flag), the predicted spread is labelled uncalibrated.
         unc = plan_uncertainty(best, t_ct, centre, cov_ct=np.asarray(ctx.state["tracker_from_ct_cov"]),
                                cov_source=np.diag([1e-6] * 3 + [0.25] * 3),
-                               roi_normal_ct=roi(ph.labels, ROI).axes_ct[:, 1])
+                               roi_normal_ct=roi(ph.labels, roi_name).axes_ct[:, 1])
         unc["calibrated"] = calibrated
     out = ctx.out_dir / "planning"
-    inputs = {"roi": ROI, "view": "ap", "image_up": "superior"}
+    inputs = {"roi": roi_name, "view": "ap", "image_up": "superior"}
     write_plan(out / "plan.json", best, unc, inputs=inputs)
     write_plan(out / "plan_paper.json", plans["paper"], inputs=inputs)
     proj = best.projector.downsampled(4 if ctx.quick else 2)
@@ -81,7 +83,8 @@ def run(ctx: DemoContext) -> StageResult:
 
     preview = np.where(field_mask(proj, "circular"), render(ph.volume, room.tracker_from_ct, proj), 0.0)
     results = {
-        "roi": ROI,
+        "roi": roi_name,
+        "roi_centre_tracker_mm": c_tr.tolist(),  # where the plan aims: the ROI centre at the planner's CT pose
         "plan_file": "planning/plan.json",
         "first_call_time_s": cold_s,
         **{m: {"mode": p.mode, "distance_mm": p.distance_mm, "tilt_deg": float(np.degrees(p.tilt_rad)),
@@ -114,7 +117,7 @@ def run(ctx: DemoContext) -> StageResult:
         table[f"predicted ROI shift, 95 % radius (px){label}"] = round(unc["roi_shift_px_95"], 2)
     section = Section(
         "Reference-pose planning",
-        text=(f"AP view of {ROI}: beam through its centre along its anatomical AP axis, source distance in [300, "
+        text=(f"AP view of {roi_name}: beam through its centre along its anatomical AP axis, source distance in [300, "
               "450] mm, head at the top of the image, the surgeon's hand and forearm (a 40 mm capsule) at least 20 mm "
               "outside the X-ray cone (circular: an image intensifier), the "
               "tube and detector housings clear of the skin and the table, reachable by the Arcadis Varic model "

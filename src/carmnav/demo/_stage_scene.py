@@ -1,4 +1,4 @@
-"""Demo stage: the virtual scene of the demo room (phantom on the table, the Arcadis Varic, the surgeon's hand,
+"""Demo stage: the virtual scene of the demo room (the subject on the table, the Arcadis Varic, the surgeon's hand,
 the planned ghost), drawn renderer-independently for the report; and :func:`demo_scene`, the scene that
 ``carmnav view --demo`` serves."""
 
@@ -6,18 +6,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from carmnav.demo._context import DemoContext, StageResult
+from carmnav.demo._context import DEFAULT_ROI, DemoContext, StageResult
 from carmnav.demo._room import default_room, demo_base_pose
 from carmnav.report import Section
 
 NAME = "scene"
-ROI = "vertebrae_L3"
+ROI = DEFAULT_ROI  # the default label; a run aims at ctx.roi
 
 
-def demo_scene(phantom=None, seed: int = 0, quick: bool = False, tracker_from_ct=None):
-    """The demo room as a :class:`carmnav.scene.SceneModel`: the phantom (``make_phantom(seed)`` unless given) at
-    its true pose (or ``tracker_from_ct``), its skin and bone, the L3 ROI, the table, the surgeon's right hand and
-    forearm above the back (the planning stage's), the Arcadis Varic at home on the demo base pose."""
+def demo_scene(phantom=None, seed: int = 0, quick: bool = False, tracker_from_ct=None, roi_name: str = DEFAULT_ROI):
+    """The demo room as a :class:`carmnav.scene.SceneModel`: the subject (``make_phantom(seed)`` unless given; a
+    CT subject too) at its true pose (or ``tracker_from_ct``), its skin and bone, the ROI ``roi_name`` (L3 by
+    default), the table, the surgeon's right hand and forearm above the back (the planning stage's), the Arcadis
+    Varic at home on the demo base pose."""
     from carmnav.ct import roi
     from carmnav.geometry import apply
     from carmnav.kinematics import load_device
@@ -28,22 +29,23 @@ def demo_scene(phantom=None, seed: int = 0, quick: bool = False, tracker_from_ct
     ph = phantom if phantom is not None else make_phantom(seed)
     room = default_room(ph)
     t_ct = room.tracker_from_ct if tracker_from_ct is None else np.asarray(tracker_from_ct, dtype=float)
-    c_tr = apply(t_ct, roi(ph.labels, ROI).centre_ct)
+    c_tr = apply(t_ct, roi(ph.labels, roi_name).centre_ct)
     hand = Hand(c_tr + [40, 90, 135], c_tr + [200, 300, 215], radius_mm=40, name="right hand")
     device = load_device("arcadis-varic")
     return scene_from_ct(device, demo_base_pose(), device.home, volume=ph.volume, labels=ph.labels,
                          tracker_from_ct=t_ct, hands=[hand], table=Table(room.table_min_mm, room.table_max_mm),
-                         roi_name=ROI, skin_mesh=ph.skin_mesh(step=3 if quick else 2), mesh_step=3 if quick else 2)
+                         roi_name=roi_name, skin_mesh=ph.skin_mesh(step=3 if quick else 2), mesh_step=3 if quick else 2)
 
 
 def run(ctx: DemoContext) -> StageResult:
     from carmnav.scene import snapshot_figure
 
     # the CT where the system believes it is (registration's pose, when that stage ran), as the planner saw it
-    model = demo_scene(ctx.state["phantom"], quick=ctx.quick, tracker_from_ct=ctx.state.get("tracker_from_ct"))
+    model = demo_scene(ctx.state["phantom"], quick=ctx.quick, tracker_from_ct=ctx.state.get("tracker_from_ct"),
+                       roi_name=ctx.roi)
     plan = ctx.state.get("plan")
     figures = [("The scene at the home pose: the C-arm (grey), its X-ray cone (yellow; red when a hand is in it), "
-                "the phantom's skin and bone, the L3 ROI (green), the hand and the table",
+                f"the {ctx.subject_word}'s skin and bone, the {ctx.roi_short} ROI (green), the hand and the table",
                 snapshot_figure(model, dpi=80 if ctx.quick else 110))]
     results = {"parts": len(model.parts), "home": model.status()}
     if plan is not None and plan.joints_fixed_base is not None:

@@ -1,5 +1,6 @@
-"""Demo stage: physical X-rays of the phantom (carmnav.xray) beside the monochromatic DRR of the same AP view: a
-CsI flat panel with scatter and a grid, and an image intensifier with a titanium L3 (an implant made from a label).
+"""Demo stage: physical X-rays of the subject (carmnav.xray) beside the monochromatic DRR of the same AP view: a
+CsI flat panel with scatter and a grid, and an image intensifier with a titanium ROI vertebra (an implant made
+from a label; L3 by default).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def run(ctx: DemoContext) -> StageResult:
 
     ph = ctx.state["phantom"]
     room = default_room(ph, detector_px=128 if ctx.quick else 256, pixel_mm=2.4 if ctx.quick else 1.2)
-    c_tr = apply(room.tracker_from_ct, roi(ph.labels, "vertebrae_L3").centre_ct)
+    c_tr = apply(room.tracker_from_ct, roi(ph.labels, ctx.roi).centre_ct)
     proj = room.imager.with_pose(shot_poses(room, c_tr)["ap"])
     t_ct = room.tracker_from_ct
 
@@ -46,7 +47,7 @@ def run(ctx: DemoContext) -> StageResult:
     li = render(dv, t_ct, proj)
     t_drr = time.perf_counter() - t0
 
-    ti_mats = xray.decompose(ph.volume, label_materials={"titanium": ["vertebrae_L3"]}, labels=ph.labels)
+    ti_mats = xray.decompose(ph.volume, label_materials={"titanium": [ctx.roi]}, labels=ph.labels)
     ii_model = xray.PhysicsModel(spectrum=xray.tube_spectrum(80.0, filter_mm_al=3.0), mas=1.0, detector="ii",
                                  heel=True)
     ii_shot = xray.simulate_physics(ti_mats, t_ct, proj, ii_model, rng=ctx.seed)
@@ -76,16 +77,17 @@ def run(ctx: DemoContext) -> StageResult:
     }
     section = Section(
         "Physical X-rays (carmnav.xray)",
-        text=(f"The AP view of L3 on the {rows}x{cols} detector, imaged through materials decomposed from HU (air, "
-              "soft tissue, cortical bone; DeepDRR's thresholds and density), an 80 kVp spekpy spectrum with NIST "
-              "attenuation (beam hardening), the convolution scatter model with an anti-scatter grid, and an "
-              "energy-integrating CsI detector (quantum and electronic noise, blur). Beside it: the monochromatic "
-              "DRR of the same view, and an image intensifier (circular field, glare, heel effect) with L3 made of "
-              "titanium from its label. These images do not share their forward model with the DRRs that "
-              "registration renders; see docs/xray.md for the model and its validation."),
+        text=(f"The AP view of {ctx.roi_short} on the {rows}x{cols} detector, imaged through materials decomposed "
+              "from HU (air, soft tissue, cortical bone; DeepDRR's thresholds and density), an 80 kVp spekpy "
+              "spectrum with NIST attenuation (beam hardening), the convolution scatter model with an anti-scatter "
+              "grid, and an energy-integrating CsI detector (quantum and electronic noise, blur). Beside it: the "
+              "monochromatic DRR of the same view, and an image intensifier (circular field, glare, heel effect) with "
+              f"{ctx.roi_short} made of titanium from its label. These images do not share their forward model with "
+              "the DRRs that registration renders; see docs/xray.md for the model and its validation."),
         tables=[("Physics model", table)],
-        figures=[("AP: monochromatic DRR, CsI physics log image, image intensifier with a titanium L3",
+        figures=[("AP: monochromatic DRR, CsI physics log image, image intensifier with a titanium "
+                  f"{ctx.roi_short}",
                   image_panel([("DRR (line integral)", li), ("CsI physics X-ray (log)", shot.log),
-                               ("II, titanium L3 (log)", ii_shot.log)]))],
+                               (f"II, titanium {ctx.roi_short} (log)", ii_shot.log)]))],
     )
     return StageResult(section, res)
