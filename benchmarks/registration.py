@@ -12,6 +12,9 @@ biplane (AP + lateral), 512^2 detectors at 0.6 mm, SDD 1000 mm, source 600 mm fr
 
 Peer: DiffDRR (CPU) on the first --peer-cases chest cases when it imports (see benchmarks/README_registration.md).
 
+The independent evaluation (physics X-rays of the patient, a different planning CT; the verdict tuned on some seeds
+and judged on others, the covariance's calibration) is benchmarks/registration_verdict.py.
+
     python benchmarks/registration.py --n 50            # everything
     python benchmarks/registration.py --n 10 --scenes chest
 

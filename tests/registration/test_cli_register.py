@@ -79,8 +79,10 @@ def test_cli_register_unreliable_depth_exits_nonzero(scene, tmp_path):
     res = runner.invoke(app, ["register", str(paths["ct"]), xr, "--init", str(tmp_path / "init.json"),
                               "--out", str(out), "--labels", str(paths["labels"]), "--roi", "vertebrae_L3"])
     assert res.exit_code == 1, res.output
-    assert "depth" in res.output and "second X-ray" in res.output
-    assert json.loads(out.read_text())["depth_reliable"] is False
+    d = json.loads(out.read_text())
+    assert d["depth_reliable"] is False and "depth along the beam unreliable" in res.output
+    # Converged in the image: the hint is a second view (else the verdict's own reason comes first).
+    assert ("second X-ray" in res.output) == d["converged"]
 
 
 def test_cli_register_roi_without_a_label_map_is_one_line_exit_2(scene, tmp_path, capsys):

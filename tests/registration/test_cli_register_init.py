@@ -44,7 +44,7 @@ def test_init_with_other_frames_is_refused(inputs, capsys, frm, to, hint):
     assert not (tmp / "r.json").exists()
 
 
-def test_result_says_the_covariance_is_uncalibrated(inputs):
+def test_result_says_whether_the_covariance_is_calibrated(inputs):
     tmp, paths, xr, init = inputs
     path = tmp / "init.json"
     write_transform(path, init, "ct", "tracker")
@@ -53,5 +53,8 @@ def test_result_says_the_covariance_is_uncalibrated(inputs):
                               "--labels", str(paths["labels"]), "--roi", "vertebrae_L3", "--no-global",
                               "--fine-px", "64"])
     assert res.exit_code in (0, 1), res.output
-    assert "covariance: uncalibrated" in res.output
-    assert json.loads(out.read_text())["covariance_calibrated"] is False
+    d = json.loads(out.read_text())
+    # Calibrated only for a converged result of the calibrated kind (gc, scatter, no mask); the CLI says which.
+    assert d["covariance_calibrated"] == (d["covariance_scale"] != 1.0)
+    assert d["covariance_calibrated"] <= d["converged"]
+    assert ("covariance: calibrated" if d["covariance_calibrated"] else "covariance: uncalibrated") in res.output

@@ -11,6 +11,7 @@ from carmnav.registration._register import (
     AT_BOUND_FRACTION,
     DEPTH_STD_MAX_MM,
     SIMILARITY_THRESHOLD_GC,
+    STRUCTURE_MAX,
     RegistrationSettings,
     _verdict,
     _views_step,
@@ -24,7 +25,8 @@ def test_settings_are_frozen_and_carry_the_named_thresholds():
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.seed = 3
     assert s.depth_std_max_mm == DEPTH_STD_MAX_MM == 0.2
-    assert (SIMILARITY_THRESHOLD_GC, AT_BOUND_FRACTION) == (0.8, 0.8)
+    assert s.structure_max is None and s.similarity_threshold is None  # resolved to the named constants
+    assert 0.5 < SIMILARITY_THRESHOLD_GC < 1.0 and STRUCTURE_MAX > 1.0 and AT_BOUND_FRACTION == 0.8
     # Each threshold's docstring (the string after its assignment) says where it was chosen: commit and cases.
     import inspect
     import re
@@ -32,10 +34,14 @@ def test_settings_are_frozen_and_carry_the_named_thresholds():
     from carmnav.registration import _register
 
     src = inspect.getsource(_register)
-    for name in ("SIMILARITY_THRESHOLD_GC", "DEPTH_STD_MAX_MM", "AT_BOUND_FRACTION"):
+    for name in ("SIMILARITY_THRESHOLD_GC", "STRUCTURE_MAX", "DEPTH_STD_MAX_MM", "AT_BOUND_FRACTION"):
         doc = re.search(rf'^{name} = [0-9.]+\n"""(.*?)"""', src, re.S | re.M)
         assert doc is not None, name
         assert re.search(r"commit\s+[0-9a-f]{7}", doc.group(1)) and ("case" in doc.group(1)), name
+    # The tuned ones name the script and the seeds that chose them.
+    for name in ("SIMILARITY_THRESHOLD_GC", "STRUCTURE_MAX", "COVARIANCE_SCALE"):
+        doc = re.search(rf'^{name} = .*?\n"""(.*?)"""', src, re.S | re.M)
+        assert doc is not None and "registration_verdict.py" in doc.group(1) and "seeds" in doc.group(1), name
     with pytest.raises(TypeError, match="unexpected keyword"):
         register_once(None, [], None, max_iteratons=3)
 
@@ -51,7 +57,8 @@ def test_settings_argument_and_keyword_options_give_the_same_result(scene):
     for r in (b, c):
         np.testing.assert_array_equal(r.tracker_from_ct, a.tracker_from_ct)
         assert r.message == a.message and r.iterations == a.iterations
-    assert a.covariance_calibrated is False and a.to_json()["covariance_calibrated"] is False
+    # Calibrated exactly when a calibration factor was applied; the JSON says the same.
+    assert a.covariance_calibrated == (a.covariance_scale != 1.0) == a.to_json()["covariance_calibrated"]
 
 
 @pytest.fixture(scope="module")
@@ -94,3 +101,20 @@ def test_verdict_from_the_final_values(problem):
     deep = _verdict(pb, pb.init, 0.95, np.array([0.97]), False, wide, {"edge": True})
     assert deep.converged and not deep.depth_reliable
     assert "depth along the beam unreliable" in deep.message and "edge" in deep.message
+
+
+def test_verdict_flags_a_structured_residual_and_calibration_applies_only_to_its_kind(problem):
+    from carmnav.registration._register import COVARIANCE_SCALE, _covariance_scale
+
+    pb = problem
+    beam = pb.views[0].projector.beam_direction
+    cov = np.zeros((6, 6))
+    cov[3:, 3:] = np.outer(beam, beam) * 0.1 ** 2 + np.eye(3) * 1e-6
+    ok = _verdict(pb, pb.init, 0.95, np.array([0.97]), False, cov, {"edge": False}, structure=STRUCTURE_MAX - 0.5)
+    bad = _verdict(pb, pb.init, 0.95, np.array([0.97]), False, cov, {"edge": False}, structure=STRUCTURE_MAX + 0.5)
+    assert ok.converged and not bad.converged and bad.low_similarity
+    assert "residual is structured" in bad.message and f"{STRUCTURE_MAX:g}" in bad.message
+    k = COVARIANCE_SCALE.get(1)
+    assert _covariance_scale(pb, ok, None) == k  # gc, scatter, no mask, converged, reliable depth
+    assert _covariance_scale(pb, bad, None) is None  # not converged: no calibration claimed
+    assert _covariance_scale(pb, ok, np.ones(3, bool)) is None  # a mask: not the calibrated kind

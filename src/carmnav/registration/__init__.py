@@ -4,7 +4,9 @@
   ROI crop, image and volume pyramids, CMA-ES global stage, Levenberg-Marquardt on batched finite differences,
   one or several views (biplane), a mask or label subset (one vertebra); options in one frozen
   :class:`RegistrationSettings` (or as keywords). Returns a :class:`Result` with the pose, similarity, convergence
-  verdict, trace and an uncalibrated covariance (``Result.covariance_calibrated`` False).
+  verdict (similarity and residual structure, thresholds tuned and validated on held-out physics cases by
+  benchmarks/registration_verdict.py), trace and a covariance, calibrated for the kind of run it was validated on
+  (``Result.covariance_calibrated``).
 - Metrics on log images with masks: :func:`ncc`, :func:`gradient_correlation`, :func:`patch_ncc`,
   :func:`multiscale_ncc`, :func:`mutual_information` (and :class:`Metric` with residual forms).
 - :func:`evaluate`: seeded random initial offsets, mTRE over a target region, success rate, capture range, time.
@@ -25,10 +27,12 @@ from carmnav.registration._overlay import overlay_image, write_overlay
 from carmnav.registration._pose import cov_about_origin, offset_params, perturb
 from carmnav.registration._register import (
     AT_BOUND_FRACTION,
+    COVARIANCE_SCALE,
     DEPTH_STD_MAX_MM,
     NCC_THRESHOLD,
     NCC_THRESHOLD_MASKED,
     SIMILARITY_THRESHOLD_GC,
+    STRUCTURE_MAX,
     RegistrationSettings,
     Result,
     prepared_volume,
@@ -41,11 +45,13 @@ from carmnav.registration._views import View, as_views
 
 __all__ = [
     "AT_BOUND_FRACTION",
+    "COVARIANCE_SCALE",
     "DEPTH_STD_MAX_MM",
     "METRICS",
     "NCC_THRESHOLD",
     "NCC_THRESHOLD_MASKED",
     "SIMILARITY_THRESHOLD_GC",
+    "STRUCTURE_MAX",
     "RegistrationSettings",
     "Evaluation",
     "Metric",

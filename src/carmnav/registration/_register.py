@@ -12,7 +12,8 @@ Pipeline (docs/registration.md), one function per step of :func:`register_once`:
    information.
 4. Depth refinement (:func:`_depth_refinement`, one view only): a 1-D search along the beam one level finer.
 5. Covariance (:func:`_covariance_step`): from the Gauss-Newton Hessian, scaled by the residual autocorrelation.
-6. Verdict (:func:`_verdict`): NCC per view, similarity, bounds, and (one view) the depth flag.
+6. Verdict (:func:`_verdict`): NCC per view, similarity, the residual's structure, bounds, and (one view) the
+   depth flag; the covariance calibrated (:data:`COVARIANCE_SCALE`) where that applies.
 
 DRRs are rendered with ``method="fast"``: the exact radiological path summed in voxel-column runs, the same line
 integrals as the ``"exact"`` Siddon renderer the simulated X-rays use (they agree to float32 rounding), not an
@@ -41,14 +42,17 @@ from carmnav.registration._views import as_views, crop_view, quantisation, view_
 
 __all__ = ["Result", "RegistrationSettings", "register", "register_once", "target_points", "prepared_volume",
            "SIMILARITY_THRESHOLD_GC", "DEPTH_STD_MAX_MM", "AT_BOUND_FRACTION", "NCC_THRESHOLD",
-           "NCC_THRESHOLD_MASKED"]
+           "NCC_THRESHOLD_MASKED", "STRUCTURE_MAX", "COVARIANCE_SCALE"]
 
 # --- thresholds (issue 10 re-validates them on held-out cases) --------------------------------------------------
-SIMILARITY_THRESHOLD_GC = 0.8
-"""Default ``similarity_threshold`` of the verdict for gradient correlation without a mask. Chosen at commit
-a84e7a4 on the chest-CT benchmark (benchmarks/README_registration.md, 50 cases, seed 0): wrong optima ended at GC
-0.63-0.74, right ones at about 0.97. Not validated on an independent set: at d0ae94b one wrong optimum of the same
-set (case 8, AP) ended at 0.809 and passed it (the depth flag caught it)."""
+SIMILARITY_THRESHOLD_GC = 0.83
+"""Default ``similarity_threshold`` of the verdict for gradient correlation without a mask. Chosen by
+benchmarks/registration_verdict.py (at commit 766029c plus this change) on its tuning seeds 101 (20 cases per view
+count, starts within 30 mm / 15 deg) and 102 (8 cases, starts within 60 mm / 25 deg): physics X-rays of the
+phantom's L3 (256^2 at 1.2 mm) registered on a different planning CT (1.3x voxels, 15 HU noise), single runs. There
+right poses (mTRE <= 2 mm) ended at GC 0.921-0.958 and wrong ones at 0.19-0.74; 0.83 is the middle of the range
+that separates them. Validated on the disjoint seeds 201 and 202 (benchmarks/README_registration.md). Not a
+universal value: on the 2 mm phantom at 128^2 / 2.4 mm right poses end at GC about 0.80."""
 
 DEPTH_STD_MAX_MM = 0.2
 """Default ``depth_std_max_mm``: one view's depth along the beam is flagged unreliable above this 1-sigma (mm).
@@ -62,6 +66,28 @@ AT_BOUND_FRACTION = 0.8
 ``max_rotation_deg``) in some component is reported as at a bound (not converged). Set at commit 8901e00 with the
 phantom test ``test_pose_at_bound_is_reported`` (a 6 mm in-plane pull against a 3 mm box); no benchmark case ends
 near the default 60 mm / 30 deg box, so the value is a choice, not a measurement."""
+
+STRUCTURE_MAX = 27.0
+"""Default ``structure_max`` of the verdict (gradient correlation without a mask): the final residual's
+autocorrelation sum F at the verdict's level (``Result.verdict_stats["structure"]``; 1 for a white residual) must
+not exceed it. A misaligned pose leaves the anatomy's edges in the residual (correlated over many pixels, F large);
+a right one leaves noise and a smoother model error. Chosen with :data:`SIMILARITY_THRESHOLD_GC` by
+benchmarks/registration_verdict.py (at commit 766029c plus this change) on the same tuning seeds 101 and 102
+(cases as there): right poses had F 3.4-5.2 (one view) and 13.1-14.9 (biplane), wrong ones 1.7-91; every wrong
+one was already below the GC threshold, so this second test decided no tuning case (it is the middle of the tied
+range) and guards only against a wrong pose with a high GC. It does not transfer: on the chest CT (same script,
+``--scene chest``, 6 cases per view count of seed 201) right poses had F 10-56 and half the one-view and all the
+biplane ones were called failures (benchmarks/README_registration.md); ``structure_max=None`` is the candidate to
+validate next."""
+
+COVARIANCE_SCALE = {1: 53.5, 2: 3.01}
+"""Calibration of the covariance per number of views: the factor on the noise-model covariance (Gauss-Newton times
+F) whose 95 % ellipsoid of the target-centre translation held on 95 % of the right, passing tuning cases of
+benchmarks/registration_verdict.py (at commit 766029c plus this change; tuning seeds 101 and 102, the cases of
+:data:`SIMILARITY_THRESHOLD_GC`): the 95th percentile of the squared Mahalanobis distance over the chi-square(3)
+quantile 7.81, from 19 single-view and 17 biplane cases. One view: 53.5 (std x 7.3), because its error is a
+systematic depth offset (-0.57 to -1.33 mm on every tuning case) that the noise model does not contain; biplane:
+3.01 (std x 1.7). Applied only where it was calibrated (:func:`_covariance_scale`); validation on seeds 201, 202."""
 
 NCC_THRESHOLD = 0.9
 """Default ``ncc_threshold`` (every view's final NCC must reach it) without a mask."""
@@ -89,6 +115,9 @@ class RegistrationSettings:
         :data:`NCC_THRESHOLD_MASKED` with a mask.
     similarity_threshold : the verdict on the optimised metric (mean over views). None:
         :data:`SIMILARITY_THRESHOLD_GC` for "gc" without a mask, else no threshold.
+    structure_max : the verdict on the final residual's structure (its autocorrelation sum F at the verdict's
+        level, 1 for white noise): above it the pose is not converged. None: :data:`STRUCTURE_MAX` for "gc"
+        without a mask, else no threshold.
     scatter : model a smooth scatter field per view (``exp(-xray) ~ g (exp(-drr) + S)``), fitted before and after
         each local stage; ``scatter_sigma_mm`` its smoothing at coarse levels, ``scatter_sigma_fine_mm`` at the
         finest (detector mm; 0: no narrow round). ``refine_max_mm``: the narrow round is undone if it moves a
@@ -112,6 +141,7 @@ class RegistrationSettings:
     max_iterations: int = 15
     ncc_threshold: float | None = None
     similarity_threshold: float | None = None
+    structure_max: float | None = None
     scatter: bool = True
     scatter_sigma_mm: float = 30.0
     scatter_sigma_fine_mm: float = 5.0
@@ -143,8 +173,9 @@ class Result:
     tracker_from_ct : (4, 4) registered pose of the CT in the tracker frame.
     similarity : final value of the optimised metric (mean over views) at the finest level.
     metric : its name. ncc : (n_views,) NCC of each X-ray with its DRR at the finest level (the verdict's measure).
-    converged : False when the final NCC of some view is below ``ncc_threshold``, the pose reached a bound, or the
-        optimiser produced no finite value; ``message`` says which.
+    converged : False when the final similarity is below ``similarity_threshold``, the final residual is
+        structured (F above ``structure_max``), the final NCC of some view is below ``ncc_threshold``, the pose
+        reached a bound, or the optimiser produced no finite value; ``message`` says which.
     iterations : Levenberg-Marquardt / L-BFGS iterations, all levels. time_s : wall time, s.
     trace : one dict per iteration (stage, level, iteration, cost, similarity).
     covariance : (6, 6) over [rotvec rad, translation mm] of a left perturbation in the tracker frame about the
@@ -153,9 +184,16 @@ class Result:
         pixel noise is correlated, pessimistic when the residual is mostly model mismatch).
     covariance_centre : the same about ``centre_tracker`` (the target centre, tracker frame, mm): rotation and
         translation decoupled there.
-    covariance_calibrated : False: the covariance (and ``depth_std_mm`` from it) is a noise-model estimate that no
-        validation run has calibrated; the benchmark measured the actual spread at 2-8x its std (bias, not noise).
-        Do not read it as a confidence region.
+    covariance_calibrated : True when :data:`COVARIANCE_SCALE` holds a calibration for this many views and the
+        run is of the kind it was calibrated on (gradient correlation, scatter field, no mask, converged): the
+        covariances are then the noise-model estimate times ``covariance_scale``, whose 95 % ellipsoid held on the
+        validation seeds of benchmarks/registration_verdict.py (the phantom scene: it did not cover the chest CT's
+        errors, so True means calibrated on that benchmark, not for any anatomy). False otherwise
+        (``covariance_scale`` 1: the noise-model estimate, not a confidence region). ``depth_std_mm`` is always
+        from the noise-model estimate.
+    verdict_stats : the verdict's statistics: ``similarity``, ``structure`` (F of the final residual at the
+        verdict's level), ``ncc_min``, ``at_bound``, ``finite``, ``depth_reliable`` and the thresholds applied
+        (benchmarks/registration_verdict.py tunes the thresholds on them).
     offset_from_initial : (6,) [rotvec rad, translation mm] about the initial target centre.
     covariance_factor : F, the sum of the final residual image's autocorrelation coefficients (lags <= 8 px); the
         covariances are the independent-pixel Gauss-Newton ones times F (N / F effective independent pixels).
@@ -187,6 +225,8 @@ class Result:
     depth_reliable: bool = True
     depth_search: dict | None = None
     covariance_calibrated: bool = False
+    covariance_scale: float = 1.0
+    verdict_stats: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         """JSON-able summary (matrices as nested lists)."""
@@ -205,6 +245,8 @@ class Result:
                                      "in the tracker frame (covariance: about the tracker origin; "
                                      "covariance_centre: about centre_tracker_mm)",
             "covariance_calibrated": bool(self.covariance_calibrated),
+            "covariance_scale": float(self.covariance_scale),
+            "verdict_stats": self.verdict_stats,
             "centre_tracker_mm": None if self.centre_tracker is None else self.centre_tracker.tolist(),
             "offset_from_initial": None if self.offset_from_initial is None else self.offset_from_initial.tolist(),
             "levels": self.levels,
@@ -426,7 +468,15 @@ def register_once(volume, xrays, initial_tracker_from_ct=None, *, roi=None, mask
     ncc_views = final.stage.ncc(final.s)
     sim = float(1.0 - final.cost) if pb.metric.has_residual else float(-final.cost)
     cov_c, cov_o, cov_factor = _covariance_step(pb, pose, final, lvl.h)
-    v = _verdict(pb, pose, sim, ncc_views, final.at_bound, cov_c, final.depth)
+    structure = _structure(pb, final)
+    v = _verdict(pb, pose, sim, ncc_views, final.at_bound, cov_c, final.depth, structure)
+    scale = _covariance_scale(pb, v, mask)
+    if scale is not None and cov_c is not None:
+        cov_c, cov_o = cov_c * scale, cov_o * scale
+    stats = {"similarity": sim, "structure": structure, "ncc_min": float(np.min(ncc_views)),
+             "at_bound": bool(final.at_bound), "finite": bool(np.all(np.isfinite(pose)) and np.isfinite(sim)),
+             "depth_reliable": bool(v.depth_reliable), "similarity_threshold": pb.similarity_threshold,
+             "structure_max": pb.structure_max, "ncc_threshold": pb.ncc_threshold}
     return Result(
         tracker_from_ct=pose,
         similarity=sim,
@@ -448,7 +498,9 @@ def register_once(volume, xrays, initial_tracker_from_ct=None, *, roi=None, mask
         depth_std_mm=v.depth_std_mm,
         depth_reliable=v.depth_reliable,
         depth_search=final.depth,
-        covariance_calibrated=False,
+        covariance_calibrated=scale is not None and cov_c is not None,
+        covariance_scale=1.0 if scale is None else float(scale),
+        verdict_stats=stats,
     )
 
 
@@ -463,6 +515,7 @@ class _Problem:
     settings: RegistrationSettings
     ncc_threshold: float
     similarity_threshold: float | None
+    structure_max: float | None
     views: list
     crops: list
     pyramid: list
@@ -497,6 +550,9 @@ def _views_step(volume, xrays, initial_tracker_from_ct, roi, mask, labels, s: Re
     similarity_threshold = s.similarity_threshold
     if similarity_threshold is None and metric.name == "gc" and mask is None:
         similarity_threshold = SIMILARITY_THRESHOLD_GC
+    structure_max = s.structure_max
+    if structure_max is None and metric.name == "gc" and mask is None:
+        structure_max = STRUCTURE_MAX
     views = as_views(xrays)
     init = np.eye(4) if initial_tracker_from_ct is None else check_rigid(
         np.asarray(initial_tracker_from_ct, dtype=float), "initial tracker_from_ct")
@@ -514,8 +570,8 @@ def _views_step(volume, xrays, initial_tracker_from_ct, roi, mask, labels, s: Re
     n_stages = max(c - f for c, f in pyramid) + 1
     bound_rot = np.deg2rad(s.max_rotation_deg) * radius
     lower = -np.r_[np.full(3, bound_rot), np.full(3, s.max_translation_mm)]
-    return _Problem(s, ncc_threshold, similarity_threshold, views, crops, pyramid, n_stages, dv, metric, init,
-                    centre_ct, radius, box_ct, lower, -lower)
+    return _Problem(s, ncc_threshold, similarity_threshold, structure_max, views, crops, pyramid, n_stages, dv,
+                    metric, init, centre_ct, radius, box_ct, lower, -lower)
 
 
 def _volume_level(dv: DRRVolume, px_mm: float) -> int:
@@ -750,9 +806,10 @@ class _Verdict:
 
 
 def _verdict(pb: _Problem, pose: np.ndarray, sim: float, ncc_views: np.ndarray, at_bound: bool, cov_c,
-             depth: dict | None) -> _Verdict:
+             depth: dict | None, structure: float | None = None) -> _Verdict:
     """Converged unless: no finite value, a view's NCC below ``ncc_threshold``, the optimised metric below
-    ``similarity_threshold``, or the pose at a bound. One view: the depth flag from the final covariance's 1-sigma
+    ``similarity_threshold``, the residual's ``structure`` (its autocorrelation sum F) above ``structure_max``, or
+    the pose at a bound. One view: the depth flag from the final covariance's 1-sigma
     along the beam (``depth_std_max_mm``), the depth profile (its minimum at the edge of the search), and the
     X-ray's quantisation (:func:`carmnav.registration._views.quantisation`: undithered grey levels, e.g. an 8-bit
     PNG of a noise-free DRR, bias the depth by far more than the std says: 0.42 mm against 0.07 mm on the 1 mm
@@ -768,6 +825,10 @@ def _verdict(pb: _Problem, pose: np.ndarray, sim: float, ncc_views: np.ndarray, 
     low_sim = pb.similarity_threshold is not None and not sim >= pb.similarity_threshold
     if low_sim:
         problems.append(f"final {pb.metric.name} {sim:.3f} below the threshold {pb.similarity_threshold:g}")
+    structured = pb.structure_max is not None and structure is not None and not structure <= pb.structure_max
+    if structured:
+        problems.append(f"the residual is structured (autocorrelation sum {structure:.1f} above "
+                        f"{pb.structure_max:g}: anatomy left unmatched)")
     if at_bound:
         problems.append(f"the pose reached a bound of the search ({AT_BOUND_FRACTION * 100:g} % of "
                         f"{s.max_translation_mm:g} mm or {s.max_rotation_deg:g} deg from the initial pose)")
@@ -799,7 +860,30 @@ def _verdict(pb: _Problem, pose: np.ndarray, sim: float, ncc_views: np.ndarray, 
     msg = ("converged: NCC " + ", ".join(f"{v:.3f}" for v in ncc_views)) if converged else \
         "did not converge: " + "; ".join(problems)
     msg += depth_msg
-    return _Verdict(converged, msg, bool(low_sim or bool(low)), depth_std, depth_ok)
+    return _Verdict(converged, msg, bool(low_sim or bool(low) or structured), depth_std, depth_ok)
+
+
+def _structure(pb: _Problem, final: _Final) -> float | None:
+    """F (:func:`residual_autocorrelation_factor`) of the final residual at the verdict's level: the finest
+    Levenberg-Marquardt level for every view count (for one view, the depth refinement's pose judged there), so
+    one threshold serves one and two views, with the wide scatter field the similarity is judged with (one more
+    render per view). None for metrics without a residual form (MI)."""
+    if not pb.metric.has_residual:
+        return None
+    r = final.stage.residual(np.asarray(final.s, dtype=float)[None])[0]
+    return float(residual_autocorrelation_factor(pb.metric, final.stage.views, r))
+
+
+def _covariance_scale(pb: _Problem, v: _Verdict, mask) -> float | None:
+    """The calibration factor of :data:`COVARIANCE_SCALE` when it applies to this run (the default metric "gc",
+    the scatter field, no mask, a converged verdict and, for one view, a reliable depth), else None."""
+    k = COVARIANCE_SCALE.get(len(pb.views))
+    s = pb.settings
+    if k is None or pb.metric.name != "gc" or not s.scatter or mask is not None or not v.converged:
+        return None
+    if len(pb.views) == 1 and not v.depth_reliable:
+        return None
+    return float(k)
 
 
 def _parabola(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
