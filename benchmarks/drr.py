@@ -530,15 +530,147 @@ def bench_batch(args) -> None:
           f"{np.median(launch) * 1e3:.3f} |")
 
 
-PARTS = ("analytic", "layouts", "batch", "peers")
+
+# --- cold start and memory ----------------------------------------------------------------------------------------
+MEASURE = r"""
+import json, resource, subprocess, sys, time
+t = time.perf_counter()
+res = subprocess.run(sys.argv[1:], capture_output=True, text=True)
+wall = time.perf_counter() - t
+ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(json.dumps({"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_bytes": ru.ru_maxrss * 1024,
+                  "rc": res.returncode, "stdout": res.stdout[-2000:], "stderr": res.stderr[-2000:]}))
+"""
+
+LIBRARY_FIRST_DRR = r"""
+import sys, time
+t0 = time.perf_counter()
+import numpy as np
+from carmnav.ct import load_volume
+from carmnav.drr import render
+from carmnav.geometry import Projector, beam_frame, make_transform
+t1 = time.perf_counter()
+vol = load_volume(sys.argv[1])
+t2 = time.perf_counter()
+n, det, sad, sdd = int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5])
+c = vol.centre_ct()
+src = c + np.array([0.0, sad, 0.0])  # anterior: an AP view
+proj = Projector(sdd, (n, n), (det / n, det / n), tracker_from_source=make_transform(beam_frame(c - src), src))
+img = render(vol, np.eye(4), proj, hu_threshold=-800.0)
+t3 = time.perf_counter()
+print(f"import {t1 - t0:.2f} s, load {t2 - t1:.2f} s, first render (prepare + layout + sums + cast) {t3 - t2:.2f} s; "
+      f"max {float(img.max()):.4f}")
+"""
+
+
+def measured(cmd: list[str]) -> dict:
+    """Wall time, CPU time (user + system, all threads) and peak resident memory of ``cmd`` run in a fresh process
+    (getrusage of the waited child). On a machine shared with other jobs the CPU time is the steadier figure."""
+    res = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True, check=True)
+    out = json.loads(res.stdout)
+    if out["rc"] != 0:
+        raise SystemExit(f"{' '.join(cmd[:3])}... failed ({out['rc']}): {out['stderr']}")
+    return out
+
+
+def resampled_slices(volume: Volume, n_slices: int) -> Volume:
+    """``volume`` linearly resampled along k to ``n_slices`` slices over the same extent (cell-centred), HU
+    rounded to integers as a CT file holds them."""
+    n = volume.shape[2]
+    f = n / n_slices
+    x = np.clip((np.arange(n_slices) + 0.5) * f - 0.5, 0, n - 1)  # new slice centres in old index units
+    k0 = np.floor(x).astype(int)
+    k1 = np.minimum(k0 + 1, n - 1)
+    w = (x - k0).astype(np.float32)
+    hu = np.empty(volume.shape[:2] + (n_slices,), dtype=np.float32)
+    for i in range(0, volume.shape[0], 32):  # in slabs: the parent's memory is not what is measured, but small
+        a = volume.hu[i:i + 32]
+        hu[i:i + 32] = np.round(a[:, :, k0] * (1 - w) + a[:, :, k1] * w)
+    new_from_old = np.eye(4)
+    new_from_old[2, 2] = f
+    new_from_old[2, 3] = 0.5 * f - 0.5
+    return Volume(hu, volume.ct_from_voxel @ new_from_old, name=f"{volume.name} at {n_slices} slices")
+
+
+def bench_cold(args) -> None:
+    """Time to the first DRR from a fresh process (CLI and library) and its peak memory per CT voxel, on the chest
+    CT as stored and resampled to thinner slices, with Plastimatch's whole command on the same volume."""
+    from carmnav.ct import hu_to_mu, save_volume
+
+    if not args.ct.exists():
+        print(f"chest CT not found at {args.ct}; cold-start part skipped")
+        return
+    n, det = args.cold_size, args.detector_mm
+    have_pl = shutil.which("plastimatch") is not None and not args.no_plastimatch
+    carmnav_cli = shutil.which("carmnav") or str(Path(sys.executable).with_name("carmnav"))
+    print(f"\n## cold start: first {n}^2 DRR (AP view, HU >= -800, fast) from a fresh process, median of "
+          f"{args.cold_repeats}; peak = max resident set size of that process / CT voxels; files in the page cache")
+    if not have_pl:
+        print("Plastimatch: not installed (apt-get install plastimatch); its rows are missing")
+    print("| CT | voxels | file | run | wall (s) | / Plastimatch | CPU (s) | / Plastimatch | peak (GB) | bytes / voxel "
+          "| notes |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    base = load_volume(args.ct)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for n_slices in args.cold_slices:
+            if n_slices == base.shape[2]:
+                vol, files = base, [args.ct]
+            else:
+                vol = resampled_slices(base, n_slices)
+                files = []
+                for suffix in (".nii.gz", ".nii"):
+                    files.append(save_volume(vol, tmp / f"ct_{n_slices}{suffix}"))
+            voxels = int(np.prod(vol.shape))
+            name = f"chest {vol.shape[0]}x{vol.shape[1]}x{vol.shape[2]} ({vol.spacing[2]:.3g} mm slices)"
+            pl_wall = pl_cpu = float("nan")
+            rows = []
+            if have_pl:
+                mha = tmp / f"mu_{n_slices}.mha"
+                write_mha_lps(hu_to_mu(vol.hu, threshold_hu=HU_THRESHOLD), vol.ct_from_voxel, mha)
+                centre = vol.centre_ct()
+                to_lps = np.diag([-1.0, -1.0, 1.0])
+                cmd = ["plastimatch", "drr", "-A", "cpu", "-i", "exact", "-P", "none", "--sad", f"{args.sad}",
+                       "--sid", f"{args.sdd}", "-n", "0 -1 0", "--vup", "0 0 1",
+                       "-o", " ".join(f"{x:.6f}" for x in to_lps @ centre), "-r", f"{n} {n}", "-z", f"{det} {det}",
+                       "-t", "raw", "-O", str(tmp / "pl"), str(mha)]
+                runs = [measured(cmd) for _ in range(args.cold_repeats)]
+                pl_wall = float(np.median([r["wall_s"] for r in runs]))
+                pl_cpu = float(np.median([r["cpu_s"] for r in runs]))
+                rows.append(("mu .mha (float32)", "plastimatch drr -i exact", runs, "whole command, reads its MHA"))
+            for f in files:
+                sp = det / n
+                c = vol.centre_ct()
+                cli = [carmnav_cli, "drr", str(f), "--source-pose", f"{c[0]},{c[1] + args.sad},{c[2]},90,180,90",
+                       "--sdd-mm", f"{args.sdd}", "--size", str(n), "--spacing-mm", f"{sp}", "--hu-threshold",
+                       "-800", "--out", str(tmp / "cli.npy")]
+                lib = [sys.executable, "-c", LIBRARY_FIRST_DRR, str(f), str(n), str(det), str(args.sad), str(args.sdd)]
+                kind = "".join(Path(f).suffixes[-2:]) if str(f).endswith(".gz") else Path(f).suffix
+                for label, cmd in (("carmnav drr (CLI)", cli), ("library: load_volume + render", lib)):
+                    runs = [measured(cmd) for _ in range(args.cold_repeats)]
+                    note = ""
+                    if label.startswith("library"):  # the split of the median run
+                        mid = sorted(runs, key=lambda r: r["wall_s"])[len(runs) // 2]
+                        note = mid["stdout"].strip().splitlines()[0]
+                    rows.append((f"HU {kind} (int16)", label, runs, note))
+            for kind, label, runs, note in rows:
+                wall = float(np.median([r["wall_s"] for r in runs]))
+                cpu = float(np.median([r["cpu_s"] for r in runs]))
+                peak = float(np.median([r["maxrss_bytes"] for r in runs]))
+                print(f"| {name} | {voxels / 1e6:.1f} M | {kind} | {label} | {wall:.2f} | {wall / pl_wall:.2f} | "
+                      f"{cpu:.2f} | {cpu / pl_cpu:.2f} | {peak / 1e9:.2f} | {peak / voxels:.1f} | {note} |", flush=True)
+            print(f"load average {os.getloadavg()[0]:.2f}", flush=True)
+
+
+PARTS = ("analytic", "layouts", "batch", "peers", "cold")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
                     help="analytic: every method against closed-form line integrals; layouts: the layout copy "
-                         "speed-up; batch: batched against single small renders; peers: Plastimatch and DiffDRR "
-                         "(default: all)")
+                         "speed-up; batch: batched against single small renders; peers: Plastimatch and DiffDRR; "
+                         "cold: first DRR from a fresh process and its peak memory (default: all)")
     ap.add_argument("--ct", type=Path, default=CHEST)
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
     ap.add_argument("--layout-size", type=int, default=256)
@@ -549,15 +681,28 @@ def main(argv=None):
     ap.add_argument("--sad", type=float, default=600.0, help="source to isocentre (CT centre), mm")
     ap.add_argument("--sdd", type=float, default=1000.0)
     ap.add_argument("--detector-mm", type=float, default=400.0)
+    ap.add_argument("--cold-slices", type=int, nargs="+", default=[133, 532],
+                    help="cold part: the chest CT as stored (133) and resampled to these slice counts")
+    ap.add_argument("--cold-size", type=int, default=512, help="cold part: detector side, pixels")
+    ap.add_argument("--cold-repeats", type=int, default=3)
+    ap.add_argument("--blocked-sums", action="store_true",
+                    help="the fast method's block cumulative sums at every size (the format of CTs above 2^25 "
+                         "voxels), to time that format on smaller ones")
     ap.add_argument("--no-plastimatch", action="store_true")
     ap.add_argument("--no-diffdrr", action="store_true")
     ap.add_argument("--no-phantom", action="store_true")
     args = ap.parse_args(argv)
     import numba
 
+    if args.blocked_sums:
+        import carmnav.drr._prepare_kernels as prepare_kernels
+
+        prepare_kernels.FULL_PREFIX_MAX_VOXELS = 0
+
     print(f"# DRR benchmark {time.strftime('%Y-%m-%d %H:%M')}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, numba {numba.__version__} ({numba.get_num_threads()} threads), "
-          f"load average {os.getloadavg()[0]:.2f}; parts: {' '.join(args.parts)}")
+          f"load average {os.getloadavg()[0]:.2f}; parts: {' '.join(args.parts)}"
+          + ("; block cumulative sums at every size" if args.blocked_sums else ""))
     if "analytic" in args.parts:
         bench_analytic(args)
     if "layouts" in args.parts:
@@ -566,6 +711,8 @@ def main(argv=None):
         bench_batch(args)
     if "peers" in args.parts:
         bench_peers(args)
+    if "cold" in args.parts:
+        bench_cold(args)
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 

@@ -17,10 +17,12 @@ Parts:
   ``tests/xray/test_xray_validation.py``, so the numbers printed are the ones the tests assert.
 - ``timing``: the spine phantom at 1 mm, a PA view, ``size`` x ``size`` pixels of 1.2 mm: a monochromatic DRR
   (``render`` on a prepared volume, method fast) against the physics image (``simulate_physics`` on decomposed
-  materials: one render per material, the spectral sum, scatter, detector), both warm, medians over ``repeats``,
-  interleaved. Also the two ways to get per-material mass integrals that the brief asks to compare: prepared
-  partial-density volumes (reused) against ``render(volume, mask=material mask)`` per material per call (mu
-  instead of density, prepared again on every call since a mask array is never cached).
+  materials: one render per material on this CT, the spectral sum, scatter, detector), both warm, medians over
+  ``repeats``, interleaved. Also the ways to get per-material mass integrals that the brief asks to compare: one
+  render per material against the multi-channel walk (which CTs over 2^25 voxels take), and prepared
+  partial-density volumes
+  (reused) against ``render(volume, mask=material mask)`` per material per call (mu instead of density, prepared
+  again on every call since a mask array is never cached).
 """
 
 from __future__ import annotations
@@ -98,6 +100,7 @@ def _median_s(fns: dict, repeats: int) -> dict:
 def timing(size: int, repeats: int) -> None:
     from carmnav import xray
     from carmnav.drr import prepare, render
+    from carmnav.drr._channels import render_channels
     from carmnav.geometry import Projector, SourcePose, transform_from_source_pose
     from carmnav.phantom import make_phantom
 
@@ -124,6 +127,10 @@ def timing(size: int, repeats: int) -> None:
         "monochromatic DRR (render, fast)": lambda: render(dv, eye, proj),
         "physics image (3 materials)": lambda: xray.simulate_physics(mats, eye, proj, model, rng=0),
         "physics image (no air: 2 materials)": lambda: xray.simulate_physics(mats_no_air, eye, proj, model, rng=0),
+        "mass integrals, 3 materials, one render per material (what simulate_physics does here)":
+            lambda: xray.mass_line_integrals(mats, eye, proj),
+        "mass integrals, 3 materials, one multi-channel walk (block sums: CTs over 2^25 voxels)":
+            lambda: render_channels(mats.channels(), eye, proj),
         "mass integrals, prepared partial densities (soft tissue, bone: 2 renders)":
             lambda: xray.mass_line_integrals(mats_no_air, eye, proj),
         "mass integrals, render(mask=) per material (soft tissue, bone: 2 prepares + renders)":

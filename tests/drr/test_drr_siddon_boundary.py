@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from carmnav.drr import _kernels as K
+from carmnav.drr._prepare_kernels import prefix_tables
 
 PAD = K.PAD
 SHAPE = (40, 24, 64)  # unpadded; the ray's dominant axis is 2
@@ -16,9 +17,8 @@ def padded():
     rng = np.random.default_rng(7)
     mu = rng.uniform(0.01, 0.05, SHAPE).astype(np.float32)
     vol = np.ascontiguousarray(np.pad(mu, PAD, mode="edge"))
-    prefix = np.zeros(vol.shape[:2] + (vol.shape[2] + 1,))
-    prefix[..., 1:] = np.cumsum(vol, axis=2, dtype=np.float64)
-    return vol, prefix
+    # the "fast" method's cumulative sums in both formats: float64, and float32 in blocks plus float64 per block
+    return vol, {blocked: prefix_tables(vol, blocked=blocked) for blocked in (False, True)}
 
 
 def dense_integral(vol, s, d, n_samples=100_000):
@@ -52,9 +52,10 @@ def test_siddon_and_runs_match_dense_sampling_on_boundary_entries(padded):
     for s, d in boundary_rays(200):
         ref = dense_integral(vol, s, d)
         sid = K._siddon_ray(vol, n0, n1, n2, *s, *d, 1.0)
-        runs = K._runs_ray(vol, prefix, n0, n1, n2, *s, *d, 1.0)
         worst_siddon = max(worst_siddon, abs(sid - ref) / ref)
-        worst_runs = max(worst_runs, abs(runs - ref) / ref)
+        for tables in prefix.values():
+            runs = K._runs_ray(vol, *tables, n0, n1, n2, *s, *d, 1.0)
+            worst_runs = max(worst_runs, abs(runs - ref) / ref)
     # dense sampling resolves a voxel boundary to 1e-5 of the chord; one voxel column off for a run is ~1e-3 or more
     assert worst_siddon < 1e-4
     assert worst_runs < 1e-4

@@ -44,7 +44,9 @@ def _suffix(path: Path) -> str:
     return path.suffix.lower()
 
 
-def _read_array(path) -> tuple[np.ndarray, np.ndarray]:
+def _read_array(path, float32: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(array (I, J, K), ct_from_voxel RAS+). ``float32``: the values as float32 (NIfTI data is converted in
+    slabs by two threads, without a full-size temporary of the file's own type or of nibabel's float64 scaling)."""
     path = Path(path)
     if not path.exists():
         raise VolumeFileError(f"{path}: no such file or directory")
@@ -52,7 +54,7 @@ def _read_array(path) -> tuple[np.ndarray, np.ndarray]:
         return _read_dicom_series(path)
     suffix = _suffix(path)
     if suffix in _NIFTI:
-        return _read_nifti(path)
+        return _read_nifti(path, float32)
     if suffix in _ITK:
         return _read_itk(path)
     if suffix in (".dcm", ""):
@@ -91,10 +93,10 @@ def _nifti_class(raw: bytes):
     return None
 
 
-def _read_nifti(path: Path):
+def _read_nifti(path: Path, float32: bool = False):
     """NIfTI-1/2, plain or gzipped. A .gz file is decompressed whole first, so that a truncated or corrupt
     stream (bad CRC, missing trailer) is reported, and the voxel data the header announces is checked against
-    the bytes present before any array is allocated."""
+    the bytes present before any array is allocated. A plain file is memory-mapped by nibabel."""
     import nibabel as nib
 
     try:
@@ -132,11 +134,70 @@ def _read_nifti(path: Path):
             f"{path}: not a 3D volume (data shape {shape}); give a single 3D CT, not a 2D image or a series"
         )
     try:
-        data = np.asanyarray(img.dataobj).reshape(shape)
         affine = np.asarray(img.affine, dtype=float)
+        if float32:
+            return _nifti_float32(img, raw if len(raw) == have else None, shape), affine
+        data = np.asanyarray(img.dataobj).reshape(shape)
+    except VolumeFileError:
+        raise
     except Exception as e:
         raise VolumeFileError(f"{path}: not a readable NIfTI file ({_one_line(e)})") from None
     return np.asarray(data), affine
+
+
+def _nifti_float32(img, raw: bytes | None, shape) -> np.ndarray:
+    """The voxel values of a NIfTI image as a float32 (I, J, K) Fortran-ordered array (NIfTI's own order, so the
+    copy streams), the same values as ``np.asanyarray(img.dataobj).astype(np.float32)``.
+
+    The file's values are read from the bytes in memory (``raw``) or nibabel's memory map, without a copy of
+    their own type; scaled data (scl_slope / scl_inter as nibabel's ArrayProxy applies them) is scaled slab by slab,
+    in float32 where that is exact (integer data, slope and intercept), else with nibabel's own
+    ``apply_read_scaling``. Two threads convert slabs of slices (NumPy releases the GIL in the copies).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from nibabel.volumeutils import apply_read_scaling
+
+    header = img.header
+    proxy = img.dataobj
+    slope, inter = np.asanyarray(proxy.slope), np.asanyarray(proxy.inter)  # what nibabel applies (ArrayProxy)
+    unscaled = slope == 1.0 and inter == 0.0
+    if raw is not None:
+        src = np.frombuffer(raw, dtype=header.get_data_dtype(), count=int(np.prod(shape)),
+                            offset=int(proxy.offset)).reshape(shape, order="F")
+    else:
+        src = np.asanyarray(proxy.get_unscaled()).reshape(shape, order="F")  # a memory map
+    if not (np.issubdtype(src.dtype, np.number) or src.dtype == bool):
+        raise VolumeFileError(f"{img.get_filename() or 'NIfTI file'}: voxel type {src.dtype} is not numeric")
+    out = np.empty(shape, dtype=np.float32, order="F")
+    step = max(1, -(-shape[2] // 16))
+    exact32 = not unscaled and _float32_scaling_is_exact(src.dtype, float(slope), float(inter))
+
+    def slab(k0: int) -> None:
+        part = src[:, :, k0:k0 + step]
+        dst = out[:, :, k0:k0 + step]
+        if exact32:  # integers times an integer slope plus an integer: exact in float32, no float64 temporary
+            np.multiply(part, np.float32(slope), out=dst, casting="unsafe")
+            dst += np.float32(inter)
+            return
+        if not unscaled:  # as ArrayProxy does: the file's values times slope plus inter, in nibabel's dtype
+            part = apply_read_scaling(part, slope, inter)
+        np.copyto(dst, part, casting="unsafe")
+
+    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+        list(pool.map(slab, range(0, shape[2], step)))
+    return out
+
+
+def _float32_scaling_is_exact(dtype, slope: float, inter: float) -> bool:
+    """Whether ``raw * slope + inter`` of every value of the integer ``dtype`` is an integer below 2^24, so that
+    float32 arithmetic gives the float64 result exactly (nibabel scales in float64, then it is cast)."""
+    if not np.issubdtype(dtype, np.integer) or np.dtype(dtype).itemsize > 2:
+        return False
+    if not (slope.is_integer() and inter.is_integer()):
+        return False
+    info = np.iinfo(dtype)
+    return max(abs(info.min), abs(info.max)) * abs(slope) + abs(inter) < 2**24
 
 
 def _sitk_to_array(img, source: str):
@@ -287,10 +348,10 @@ def load_volume(path, name: str | None = None) -> Volume:
 
     Raises :class:`~carmnav.errors.VolumeFileError` with the reason when the file cannot be used.
     """
-    arr, affine = _read_array(path)
+    arr, affine = _read_array(path, float32=True)
     if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
         raise VolumeFileError(f"{path}: voxel type {arr.dtype} is not numeric")
-    return Volume(arr.astype(np.float32), affine, name=name or Path(path).name)
+    return Volume(arr.astype(np.float32, copy=False), affine, name=name or Path(path).name)
 
 
 def read_label_table(path) -> dict[int, str]:

@@ -65,7 +65,8 @@ class Volume:
         if not (np.issubdtype(hu.dtype, np.number) or hu.dtype == bool) or np.iscomplexobj(hu):
             raise VolumeFileError(f"{self.name}: voxel type {hu.dtype} is not a real number type")
         hu = hu.astype(np.float32, copy=False)
-        if not np.all(np.isfinite(hu)):
+        # One pass, no temporary: a float64 sum of float32 values cannot overflow, and is finite iff all are.
+        if not np.isfinite(hu.sum(dtype=np.float64)):
             n_bad = int(np.count_nonzero(~np.isfinite(hu)))
             raise VolumeFileError(
                 f"{self.name}: {n_bad} voxels are NaN or infinite; replace them (e.g. by -1000 HU) before use"

@@ -49,6 +49,9 @@ def warm_up() -> float:
     for base in ("fixed", "mobile"):
         ik_beam(device, t[:3, 3], t[:3, 2], base=base, current=device.home)
     ik_pose(device, t, base="fixed", current=device.home)  # the guidance stage reads joints by 6-DoF IK
+    from carmnav.xray._kernels import spectral_sum
+
+    spectral_sum(np.zeros((4, 3)), np.ones((3, 5)), np.ones((5, 2)))  # the physics images' spectral sum
     return time.perf_counter() - t0
 
 

@@ -44,6 +44,8 @@ __all__ = [
     "METHOD_RUNS",
     "METHOD_SIDDON",
     "PAD",
+    "PREFIX_BLOCK",
+    "PREFIX_SHIFT",
     "TILE",
     "cast_kernel",
     "joseph_reference",
@@ -65,6 +67,8 @@ def _ray_length_mm(u, v, geom):
 
 
 PAD = 2  # voxels of edge values around the kernels' copy of mu
+PREFIX_SHIFT = 5
+PREFIX_BLOCK = 1 << PREFIX_SHIFT  # voxels per block of the "fast" method's cumulative sums
 
 
 @njit(cache=True, inline="always")
@@ -289,26 +293,33 @@ def _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
 
 # --- kernels ----------------------------------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def _column_cumulative(prefix, base, m):
+def _column_cumulative(local, blocks, vbase, cbase, m):
     """Integral of a piecewise-constant column from the start of its array up to m (voxel units).
 
-    Voxel j covers [j - 0.5, j + 0.5] and ``prefix[base + j]`` is the sum of the voxels before j, so the integral
-    is the linear interpolation of ``prefix`` at ``m + 0.5``.
+    Voxel j covers [j - 0.5, j + 0.5] and S(j) is the sum of the voxels before j, so the integral is the linear
+    interpolation of S at ``m + 0.5``. Two formats of S (``_prepare_kernels.prefix_tables``): ``local[vbase + j]``
+    itself (float64; ``blocks`` empty), or in blocks of B voxels, ``blocks[cbase + j // B] + local[vbase + j]`` (the
+    whole blocks before j's block in float64, then the part of j's block before j in float32).
     """
     x = m + 0.5
     j = int(x)  # x > 0 inside the padded box
-    q = prefix[base + j]
-    return q + (x - j) * (prefix[base + j + 1] - q)
+    if blocks.size == 0:
+        s0 = local[vbase + j]
+        s1 = local[vbase + j + 1]
+    else:
+        s0 = blocks[cbase + (j >> PREFIX_SHIFT)] + local[vbase + j]
+        s1 = blocks[cbase + ((j + 1) >> PREFIX_SHIFT)] + local[vbase + j + 1]
+    return s0 + (x - j) * (s1 - s0)
 
 
 @njit(cache=True)
-def _runs_ray(vol, prefix, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
+def _runs_ray(vol, local, blocks, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
     """Exact radiological path of one ray, walked along its dominant axis m in column runs.
 
     Between two crossings of an a- or b-voxel boundary the ray stays in one voxel column (ia, ib) along m; the
-    integral over that run is a difference of the column's cumulative sums (``prefix``, along the contiguous axis
-    2), so each run costs O(1) whatever its length. Rays whose dominant axis is not axis 2 use :func:`_siddon_ray`.
-    Same result as :func:`_siddon_ray` up to rounding.
+    integral over that run is a difference of the column's cumulative sums (``local`` and ``blocks``, along the
+    contiguous axis 2), so each run costs O(1) whatever its length. Rays whose dominant axis is not axis 2 use
+    :func:`_siddon_ray`. Same result as :func:`_siddon_ray` up to rounding.
     """
     ax, ay, az = abs(dx), abs(dy), abs(dz)
     if az < ax or az < ay:
@@ -339,29 +350,37 @@ def _runs_ray(vol, prefix, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
         mb, dmb, sgb = m + (ib + 0.5 - xb) / step_b, 1.0 / step_b, 1
     elif step_b < -_EPS_DIR:
         mb, dmb, sgb = m + (ib - 0.5 - xb) / step_b, -1.0 / step_b, -1
-    flat = prefix.ravel()
-    st1 = prefix.shape[2]
-    st0 = prefix.shape[1] * st1
-    base = ia * st0 + ib * st1
-    dbase_a = sga * st0
+    lflat = local.ravel()
+    bflat = blocks.ravel()
+    st1 = vol.shape[2]
+    st0 = vol.shape[1] * st1
+    nblk = blocks.shape[2]  # 0: local holds the whole sums (float64)
+    vbase = ia * st0 + ib * st1
+    cbase = (ia * vol.shape[1] + ib) * nblk
+    dv_a = sga * st0
+    dc_a = sga * vol.shape[1] * nblk
     acc = 0.0
     while m < m_end:
         lim = min(mb, m_end)
         while ma < lim:  # the frequent crossings of the a-axis, in a tight loop
-            acc += _column_cumulative(flat, base, ma) - _column_cumulative(flat, base, m)
+            acc += (_column_cumulative(lflat, bflat, vbase, cbase, ma)
+                    - _column_cumulative(lflat, bflat, vbase, cbase, m))
             m = ma
             ia += sga
-            base += dbase_a
+            vbase += dv_a
+            cbase += dc_a
             ma += dma
             if ia < PAD or ia >= n0 + PAD:
                 return acc * length_mm / az
         if lim > m:
-            acc += _column_cumulative(flat, base, lim) - _column_cumulative(flat, base, m)
+            acc += (_column_cumulative(lflat, bflat, vbase, cbase, lim)
+                    - _column_cumulative(lflat, bflat, vbase, cbase, m))
             m = lim
         if m >= m_end:
             break
         ib += sgb
-        base += sgb * st1
+        vbase += sgb * st1
+        cbase += sgb * nblk
         mb += dmb
         if ib < PAD or ib >= n1 + PAD:
             break
@@ -374,15 +393,18 @@ METHOD_SIDDON = 2
 
 
 @njit(parallel=True, fastmath=False, cache=True)
-def cast_kernel(method, vol, prefix, cell_first, cell_last, src, a0, a1, a2, geom, rows_inner, out):
+def cast_kernel(method, vol, local, blocks, cell_first, cell_last, src, a0, a1, a2, geom, rows_inner, out):
     """DRRs of a batch of poses.
 
     method : METHOD_JOSEPH (bilinear slice stepping), METHOD_RUNS (exact, column runs) or METHOD_SIDDON (exact,
         incremental Siddon; the oracle).
     vol : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD) float32 C-contiguous mu, 1/mm, padded by PAD voxels of edge values
         on every side (the volume's own voxel (i, j, k) is vol[i + PAD, j + PAD, k + PAD]).
-    prefix : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD + 1) float64 cumulative sums of ``vol`` along axis 2
-        (``prefix[a, b, j] = vol[a, b, :j].sum()``), for METHOD_RUNS.
+    local, blocks : the cumulative sums of ``vol`` along axis 2, for METHOD_RUNS (``_prepare_kernels.
+        prefix_tables``): local (as vol) float64, the sum of the voxels before j, with blocks of shape (1, 1, 0);
+        or in blocks of ``PREFIX_BLOCK`` voxels: local (as vol) float32, the sum of the voxels before j within j's
+        block, and blocks (n0 + 2 PAD, n1 + 2 PAD, ceil((n2 + 2 PAD) / PREFIX_BLOCK)) float64, the sum of the whole
+        blocks before.
     cell_first, cell_last : (n0 + 2 PAD, n1 + 2 PAD) int64, per bilinear cell (columns a..a+1 x b..b+1 along
         axis 2) the first and last index holding nonzero mu (see ``_prepare.Layout``); Joseph rays whose dominant
         axis is 2 skip the slices outside them (exact).
@@ -416,7 +438,7 @@ def cast_kernel(method, vol, prefix, cell_first, cell_last, src, a0, a1, a2, geo
                 dz = u * a0[b, 2] + v * a1[b, 2] + a2[b, 2]
                 length = _ray_length_mm(u, v, geom)
                 if method == METHOD_RUNS:
-                    val = _runs_ray(vol, prefix, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)
+                    val = _runs_ray(vol, local, blocks, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)
                 elif method == METHOD_JOSEPH:
                     val = _joseph_ray(flat, cell_first, cell_last, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)
                 else:

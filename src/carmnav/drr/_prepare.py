@@ -1,21 +1,30 @@
 """A volume prepared for rendering: attenuation, crop to the body, ray-axis layouts and pyramid levels.
 
-:func:`prepare` does the per-volume work once (HU to mu, mask, thresholds, crop to the bounding box of the voxels
-with mu > 0); the returned :class:`DRRVolume` is immutable as far as the caller sees and keeps its own caches (the
-copies laid out with a given voxel axis contiguous, and the coarser pyramid levels), so calling
-:func:`carmnav.drr.render` thousands of times on it costs only the ray casting.
+:func:`prepare` does the per-volume work once (the HU to mu conversion, mask and thresholds, the crop to the
+bounding box of the voxels with mu > 0); the returned :class:`DRRVolume` is immutable as far as the caller sees
+and keeps its own caches (the copies laid out with a given voxel axis contiguous, and the coarser pyramid levels),
+so calling :func:`carmnav.drr.render` thousands of times on it costs only the ray casting.
+
+Memory and time to the first image: :func:`prepare` only finds the crop box (one pass over the HU, no mu array);
+the first layout a render asks for is written straight from the HU (converted, cropped, transposed and padded in
+one compiled pass, ``_prepare_kernels.fill_layout``), and from then on the DRRVolume holds no reference to the HU:
+``mu`` is a view of that layout, and further layouts are copied from it. The "fast" method's cumulative sums are
+float64 up to ``_prepare_kernels.FULL_PREFIX_MAX_VOXELS`` voxels, above that float32 within blocks of 32 voxels
+plus float64 per block (4.25 bytes per voxel). A large prepared CT costs about 8.25 bytes per cropped voxel for
+the first axis used (mu and its sums), 4 more for each further axis (plus 4.25 if the "fast" method uses it).
 """
 
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
-from carmnav.ct import MU_WATER_PER_MM, LabelMap, Volume, hu_to_mu
+from carmnav.ct import MU_WATER_PER_MM, LabelMap, Volume
 from carmnav.drr._kernels import PAD
+from carmnav.drr._prepare_kernels import fill_layout, occupied_box, prefix_tables
 from carmnav.errors import InputError, LabelError, VolumeFileError
 
 __all__ = ["DRRVolume", "Layout", "prepare", "MAX_LEVEL"]
@@ -30,8 +39,10 @@ class Layout:
     mu : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD) float32 with
         ``mu[PAD:-PAD, PAD:-PAD, PAD:-PAD] == volume.mu.transpose(perm)``.
     perm : the axis permutation; ``perm[2]`` is the contiguous axis.
-    prefix : (n0 + 2 PAD, n1 + 2 PAD, n2 + 2 PAD + 1) float64 cumulative sums along the contiguous axis,
-        ``prefix[a, b, j] = mu[a, b, :j].sum()`` (the "fast" method's column runs).
+    prefix : (local, blocks), the cumulative sums along the contiguous axis (the "fast" method's column runs;
+        ``_prepare_kernels.prefix_tables``): up to 2^25 voxels local = ``mu[a, b, :j].sum()`` in float64 and
+        blocks empty; above, ``mu[a, b, :j].sum() == blocks[a, b, j // B] + local[a, b, j]`` with local float32
+        shaped as mu and blocks float64 per block of B = 32 voxels.
     cell_first, cell_last : (n0 + 2 PAD, n1 + 2 PAD) int64: for the bilinear cell (a, b) (columns a..a+1 x
         b..b+1 along the contiguous axis), the first and last index with nonzero mu (first > last when all are
         zero). Joseph rays running along the contiguous axis skip the rest, which is exact.
@@ -41,8 +52,8 @@ class Layout:
     perm: tuple[int, int, int]
 
     @cached_property
-    def prefix(self) -> np.ndarray:
-        return _prefix_sums(self.mu)
+    def prefix(self) -> tuple[np.ndarray, np.ndarray]:
+        return prefix_tables(self.mu)
 
     @cached_property
     def _spans(self) -> tuple[np.ndarray, np.ndarray]:
@@ -56,13 +67,11 @@ class Layout:
     def cell_last(self) -> np.ndarray:
         return self._spans[1]
 
-
-def _prefix_sums(arr: np.ndarray) -> np.ndarray:
-    """Cumulative sums along axis 2 with a leading 0: (n0, n1, n2 + 1) float64."""
-    out = np.zeros(arr.shape[:2] + (arr.shape[2] + 1,), dtype=np.float64)
-    np.cumsum(arr, axis=2, dtype=np.float64, out=out[:, :, 1:])
-    out.setflags(write=False)
-    return out
+    def interior(self) -> np.ndarray:
+        """The unpadded mu in the volume's own axis order (a read-only view, not contiguous unless perm is the
+        identity)."""
+        inner = self.mu[PAD:-PAD, PAD:-PAD, PAD:-PAD]
+        return inner.transpose(np.argsort(self.perm))
 
 
 def _occupied_spans(arr: np.ndarray):
@@ -85,26 +94,116 @@ def _occupied_spans(arr: np.ndarray):
     return c(first), c(last)
 
 
+def _flat(arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A flat view of a C- or Fortran-contiguous array (a C copy otherwise) and its strides in elements (3,)."""
+    if not (arr.flags.c_contiguous or arr.flags.f_contiguous):
+        arr = np.ascontiguousarray(arr)
+    strides = np.array(arr.strides, dtype=np.int64) // arr.itemsize
+    return arr.ravel(order="K"), strides
+
+
 @dataclass(frozen=True, eq=False)
+class _Source:
+    """Where a layout's values come from: a flat array read at ``(lo + index) * strides`` per voxel axis.
+
+    convert : the values are HU, converted by the parameters (mu_water, threshold, window, mask); else they are
+    mu already (an eager volume's array, or another layout).
+    """
+
+    flat: np.ndarray
+    strides: np.ndarray
+    lo: np.ndarray
+    convert: bool = False
+    mask: np.ndarray | None = None
+    mu_water: float = MU_WATER_PER_MM
+    threshold: float | None = None
+    window: tuple[float, float] | None = None
+
+    def params(self) -> tuple:
+        """The conversion arguments of the kernels (float32 limits: NumPy compares float32 HU in float32)."""
+        f = np.float32
+        thr = self.threshold
+        lo, hi = self.window if self.window is not None else (0.0, 0.0)
+        mask = self.mask if self.mask is not None else np.zeros(1, dtype=np.bool_)
+        return (mask, self.mask is not None, self.convert, f(self.mu_water), thr is not None,
+                f(0.0 if thr is None else thr), self.window is not None, f(lo), f(hi))
+
+
+def _offsets(source: _Source, shape, perm) -> list[np.ndarray]:
+    """Per output axis t (volume axis perm[t]), the element offsets of padded index x: the nearest voxel."""
+    out = []
+    for v in perm:
+        x = np.clip(np.arange(shape[v] + 2 * PAD) - PAD, 0, shape[v] - 1)
+        out.append(np.ascontiguousarray((source.lo[v] + x) * source.strides[v], dtype=np.int64))
+    return out
+
+
+def _build_layout(source: _Source, shape, perm) -> np.ndarray:
+    """The kernels' padded copy with voxel axes ``perm`` (contiguous last), read-only."""
+    out = np.empty(tuple(shape[v] + 2 * PAD for v in perm), dtype=np.float32)
+    mask, use_mask, convert, mw, use_thr, thr, use_range, lo, hi = source.params()
+    o0, o1, o2 = _offsets(source, shape, perm)
+    fill_layout(source.flat, o0, o1, o2, mask, use_mask, convert, mw, use_thr, thr, use_range, lo, hi, out)
+    out.setflags(write=False)
+    return out
+
+
+def _perm(axis: int | None) -> tuple[int, int, int]:
+    if axis is None:
+        return (0, 1, 2)
+    axis = int(axis)
+    return tuple(a for a in range(3) if a != axis) + (axis,)
+
+
 class DRRVolume:
     """Attenuation ready for ray casting.
 
-    mu : ndarray (I, J, K) float32, 1/mm, C-contiguous, cropped to the box of voxels with mu > 0 (plus one voxel).
+    mu : ndarray (I, J, K) float32, 1/mm, cropped to the box of voxels with mu > 0 (plus one voxel); read-only. For
+        a volume from :func:`prepare` it is a view of the first layout the kernels built (not contiguous unless
+        that layout keeps the stored axis order).
     ct_from_voxel : 4x4 affine of the cropped grid (voxel centres at integers) to the CT frame (RAS+, mm).
     level : pyramid level (0 = full resolution; level L pools about 2^L finest voxels along each axis).
     description : what was kept (mask, thresholds), for reports.
+
+    ``DRRVolume(mu, ct_from_voxel, level, description)`` wraps an array of mu as it is (it is not copied).
     """
 
-    mu: np.ndarray
-    ct_from_voxel: np.ndarray
-    level: int = 0
-    description: str = ""
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
-    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+    def __init__(self, mu, ct_from_voxel, level: int = 0, description: str = "", *, _source: _Source | None = None,
+                 _shape=None):
+        if _source is None:
+            arr = np.asarray(mu)
+            if arr.ndim != 3:
+                raise InputError(f"a DRRVolume's mu must be 3D, got shape {arr.shape}")
+            flat, strides = _flat(arr)
+            _source = _Source(flat, strides, np.zeros(3, dtype=np.int64))
+            _shape = arr.shape
+            self._mu = arr
+        else:
+            self._mu = None
+        self._source = _source
+        self._shape = tuple(int(n) for n in _shape)
+        self.ct_from_voxel = np.asarray(ct_from_voxel, dtype=float)
+        self.level = int(level)
+        self.description = description
+        self._cache: dict = {}
+        self._lock = threading.RLock()
+
+    def __repr__(self) -> str:
+        return f"DRRVolume(shape={self.shape}, level={self.level}, description={self.description!r})"
+
+    @property
+    def mu(self) -> np.ndarray:
+        if self._mu is None:
+            with self._lock:
+                if self._mu is None:
+                    lays = [v for k, v in self._cache.items() if isinstance(k, tuple) and k[0] == "layout"]
+                    lay = lays[0] if lays else self.layout(None)
+                    self._mu = lay.interior()
+        return self._mu
 
     @property
     def shape(self) -> tuple[int, int, int]:
-        return tuple(self.mu.shape)
+        return self._shape
 
     @property
     def spacing(self) -> np.ndarray:
@@ -123,23 +222,20 @@ class DRRVolume:
         """The kernels' copy of mu with voxel ``axis`` last (contiguous), padded by ``PAD`` voxels of edge values.
 
         ``axis=None`` keeps the stored order. Copies are cached (one per axis asked for); see :class:`Layout`.
+        The first one of a prepared volume is converted from the CT's HU; the HU is then released.
         """
-        if axis is None:
-            perm = (0, 1, 2)
-        else:
-            axis = int(axis)
-            perm = tuple(a for a in range(3) if a != axis) + (axis,)
+        perm = _perm(axis)
         key = ("layout", perm)
         with self._lock:
             lay = self._cache.get(key)
             if lay is None:
-                arr = np.pad(self.mu.transpose(perm), PAD, mode="edge")
-                arr = np.ascontiguousarray(arr, dtype=np.float32)
-                arr.setflags(write=False)
-                lay = Layout(arr, perm)
+                lay = Layout(_build_layout(self._source, self._shape, perm), perm)
                 self._cache[key] = lay
+                if self._source.convert:  # later layouts copy this one: the HU (and mask) are not needed
+                    flat, strides = _flat(lay.mu)
+                    inv = np.argsort(perm)
+                    self._source = _Source(flat, strides[inv], np.full(3, PAD, dtype=np.int64))
         return lay
-
     def at_level(self, level: int) -> DRRVolume:
         """The pyramid level ``level`` of this volume (cached): mu averaged over blocks of voxels.
 
@@ -265,34 +361,44 @@ def prepare(
     mw = float(mu_water_per_mm)
     if not np.isfinite(mw) or mw <= 0:
         raise InputError(f"mu_water_per_mm must be a positive number, got {mu_water_per_mm}")
-    mu = hu_to_mu(volume.hu, mw, threshold_hu=hu_threshold)
     notes = [f"mu_water {mw:g}/mm"]
-    if hu_threshold is not None:
+    thr = None if hu_threshold is None else float(hu_threshold)
+    if thr is not None:
         notes.append(f"HU >= {hu_threshold:g}")
+    window = None
     if hu_range is not None:
         lo, hi = (float(x) for x in hu_range)
         if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
             raise InputError(f"hu_range must be (lo, hi) with lo < hi, got {hu_range}")
-        mu[(volume.hu < lo) | (volume.hu > hi)] = 0.0
+        window = (lo, hi)
         notes.append(f"HU in [{lo:g}, {hi:g}]")
+    flat, strides = _flat(volume.hu)
     m = _mask_array(volume, mask, labels)
+    mask_flat = None
     if m is not None:
-        mu[~m] = 0.0
-        notes.append(f"mask of {int(m.sum())} voxels")
+        notes.append(f"mask of {int(np.count_nonzero(m))} voxels")
+        # a copy (the caller's array may change later), in the HU's memory order so that one offset reads both
+        order = "F" if volume.hu.flags.f_contiguous and not volume.hu.flags.c_contiguous else "C"
+        mask_flat = np.array(m, dtype=np.bool_, order=order).ravel(order="K")
+    source = _Source(flat, strides, np.zeros(3, dtype=np.int64), True, mask_flat, mw, thr, window)
+    shape = np.array(volume.shape)
     ct_from_voxel = volume.ct_from_voxel
     if crop:
-        nz = np.nonzero(mu.any(axis=(1, 2)))[0], np.nonzero(mu.any(axis=(0, 2)))[0], np.nonzero(mu.any(axis=(0, 1)))[0]
+        mask_arg, use_mask, _, mw32, use_thr, thr32, use_range, lo32, hi32 = source.params()
+        order = np.argsort(-strides, kind="stable")  # loop over the axes in memory order: innermost contiguous
+        flags = occupied_box(flat, np.ascontiguousarray(strides[order]), np.ascontiguousarray(shape[order]),
+                             mask_arg, use_mask, mw32, use_thr, thr32, use_range, lo32, hi32)
+        nz = [np.nonzero(flags[int(np.nonzero(order == v)[0][0])])[0] for v in range(3)]
         if any(len(a) == 0 for a in nz):
             raise VolumeFileError(
                 f"{volume.name}: no voxel has attenuation after HU conversion, mask and thresholds "
                 f"({', '.join(notes)}); nothing to render: check the mask, labels or HU window"
             )
         lo = np.array([max(a[0] - 1, 0) for a in nz])
-        hi = np.array([min(a[-1] + 2, n) for a, n in zip(nz, mu.shape, strict=True)])
-        mu = mu[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+        hi = np.array([min(a[-1] + 2, n) for a, n in zip(nz, volume.shape, strict=True)])
+        source = _Source(flat, strides, lo.astype(np.int64), True, mask_flat, mw, thr, window)
+        shape = hi - lo
         shift = np.eye(4)
         shift[:3, 3] = lo
         ct_from_voxel = ct_from_voxel @ shift
-    mu = np.ascontiguousarray(mu, dtype=np.float32)
-    mu.setflags(write=False)
-    return DRRVolume(mu, ct_from_voxel, 0, ", ".join(notes))
+    return DRRVolume(None, ct_from_voxel, 0, ", ".join(notes), _source=source, _shape=shape)

@@ -18,8 +18,10 @@ from carmnav.geometry import MAX_DETECTOR_PIXELS, Projector, check_rigid
 __all__ = ["render", "METHODS", "ray_parameters"]
 
 PARALLEL_CHUNK_TILES = 4
-_NO_PREFIX = np.zeros((1, 1, 1))
-_NO_PREFIX.setflags(write=False)  # same numba type as a real prefix table: one compiled specialisation
+_NO_LOCAL = np.zeros((1, 1, 1), dtype=np.float32)
+_NO_BLOCKS = np.zeros((1, 1, 1))
+_NO_LOCAL.setflags(write=False)  # same numba types as the real prefix tables: one compiled specialisation
+_NO_BLOCKS.setflags(write=False)
 _NO_SPANS = np.zeros((1, 1), dtype=np.int64)
 METHODS = {"fast": METHOD_RUNS, "runs": METHOD_RUNS, "joseph": METHOD_JOSEPH, "exact": METHOD_SIDDON,
            "siddon": METHOD_SIDDON}
@@ -145,9 +147,9 @@ def render(
     old_chunk = numba.set_parallel_chunksize(PARALLEL_CHUNK_TILES)  # dynamic scheduling: tiles differ in cost
     try:
         code = METHODS[method]
-        prefix = lay.prefix if code == METHOD_RUNS else _NO_PREFIX  # tables only for the method that reads them
+        local, blocks = lay.prefix if code == METHOD_RUNS else (_NO_LOCAL, _NO_BLOCKS)  # only what it reads
         first, last = (lay.cell_first, lay.cell_last) if code == METHOD_JOSEPH else (_NO_SPANS, _NO_SPANS)
-        cast_kernel(code, lay.mu, prefix, first, last, src, a0, a1, a2, geom, _rows_inner(a0, a1), out)
+        cast_kernel(code, lay.mu, local, blocks, first, last, src, a0, a1, a2, geom, _rows_inner(a0, a1), out)
     finally:
         numba.set_parallel_chunksize(old_chunk)
     return out[0] if single else out

@@ -128,6 +128,16 @@ class MaterialVolumes:
     volumes: dict
     description: str = ""
     _materials: dict = field(default_factory=dict, repr=False)
+    _channels: dict = field(default_factory=dict, repr=False, compare=False)  # the ChannelVolume, made on use
+
+    def channels(self):
+        """The materials as the channels of one :class:`carmnav.drr._channels.ChannelVolume` (cached), or None
+        when their grids differ."""
+        if "volume" not in self._channels:
+            from carmnav.drr._channels import ChannelVolume
+
+            self._channels["volume"] = ChannelVolume.of(self.volumes)
+        return self._channels["volume"]
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -222,15 +232,35 @@ def decompose(volume: Volume, *, thresholds_hu=DEEPDRR_THRESHOLDS_HU, transition
     return MaterialVolumes(vols, desc, mats)
 
 
+def _large(materials: MaterialVolumes) -> bool:
+    """Whether the materials' largest volume is above the size where the DRR layouts switch to block sums."""
+    from carmnav.drr import _prepare_kernels
+
+    n = max(int(np.prod(np.array(v.shape) + 4)) for v in materials.volumes.values())
+    return n > _prepare_kernels.FULL_PREFIX_MAX_VOXELS
+
+
 def mass_line_integrals(materials: MaterialVolumes, tracker_from_ct, projector, *, method: str = "fast",
                         level: int = 0) -> dict:
     """Mass per area along every ray, per material: {name: float32 (rows, cols) in g/cm^2}.
 
-    One :func:`carmnav.drr.render` call per material on its prepared partial-density volume (line integral of
-    g/cm^3 over mm, divided by 10). tracker_from_ct : (4, 4) rigid pose of the CT; projector posed in the tracker.
+    With the "fast" method at level 0, one pose and a CT whose layouts keep block sums (over 2^25 voxels), all
+    materials are cast in one walk per ray (:func:`carmnav.drr._channels.render_channels`, the same integrals up
+    to float rounding; on the chest CT about as fast as one render per material, ``benchmarks/xray_channels.py``;
+    slower on smaller CTs, whose renders use float64 sums, ``benchmarks/xray.py``); otherwise one
+    :func:`carmnav.drr.render` call per material on its prepared partial-density volume.
+    Line integral of g/cm^3 over mm, divided by 10. tracker_from_ct : (4, 4) rigid pose of the CT; projector
+    posed in the tracker.
     """
     if not isinstance(materials, MaterialVolumes):
         raise InputError(f"materials must be a MaterialVolumes from decompose(), got {type(materials).__name__}")
+    if method in ("fast", "runs") and int(level) == 0 and np.asarray(tracker_from_ct).ndim == 2 and _large(materials):
+        cv = materials.channels()
+        if cv is not None:
+            from carmnav.drr._channels import render_channels
+
+            imgs = render_channels(cv, tracker_from_ct, projector)
+            return {name: imgs[name] * np.float32(0.1) for name in materials.volumes}
     out = {}
     for name, vol in materials.volumes.items():
         img = render(vol, tracker_from_ct, projector, method=method, level=level)
