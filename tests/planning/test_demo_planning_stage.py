@@ -30,6 +30,9 @@ def _run_stage(tmp_path, phantom, monkeypatch, calibrated=None, slow_first_s=0.0
             return original(plan, request)
 
         monkeypatch.setattr(plan_module, "attach_joints", slow_first)
+        # without the path check (seconds of python-fcl queries per plan), so that the warm plans' times stay far
+        # below the injected first-call delay; the path check has its own tests (test_planning_path.py)
+        monkeypatch.setattr(_stage_planning, "_environment", lambda *a: None)
     state = {"phantom": phantom, "tracker_from_ct_cov": COV_CT}
     if calibrated is not None:
         state["tracker_from_ct_cov_calibrated"] = calibrated
