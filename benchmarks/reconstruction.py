@@ -20,6 +20,12 @@ FPFH + RANSAC one without markers ('fpfh', slow: about a minute per placement he
 3 deg of the truth (the issue's goal: >= 95 %). Because the whole reconstruction moves rigidly, the marker
 initialisation sees the same relative geometry at every placement: the study tests the registration's
 independence of the start, not a new capture.
+
+``--recaptures N``: the same placements (seeds from ``--placement-seed0``), each rendered, captured and
+reconstructed anew from the images (the first texture; noise seed the first ``--seeds`` value plus the placement
+seed), with the fiducial start: the camera sees the moved patient. About a minute per placement unloaded.
+
+    python benchmarks/reconstruction.py --seeds 1 --textures textured --recaptures 10
 """
 
 from __future__ import annotations
@@ -32,12 +38,12 @@ import time
 import numpy as np
 
 
-def run_case(ph, texture: str, seed: int, n: int, width: int):
+def run_case(ph, texture: str, seed: int, n: int, width: int, tracker_from_ct=None):
     from carmnav.reconstruction import CaptureConfig, evaluate, reconstruct, simulate_capture
 
     cfg = CaptureConfig(n_images=n, width=width, height=width * 3 // 4, texture=texture, seed=seed)
     t0 = time.perf_counter()
-    cap = simulate_capture(ph, cfg)
+    cap = simulate_capture(ph, cfg, tracker_from_ct=tracker_from_ct)
     t1 = time.perf_counter()
     steps: dict = {}
     last = [None, time.perf_counter()]
@@ -107,6 +113,33 @@ def placement_study(ph, model, cap, n: int, seed0: int = 0, tol_mm: float = 5.0,
     return {"n": n, "seed0": seed0, "tol_mm": tol_mm, "tol_deg": tol_deg, "success_rate": rate, "rows": rows}
 
 
+def recapture_study(ph, texture: str, noise_seed: int, n: int, seed0: int, images: int, width: int,
+                    tol_mm: float = 5.0, tol_deg: float = 3.0) -> dict:
+    """Surface-to-CT at ``n`` seeded placements (seeds seed0..seed0+n-1, :func:`random_placement` about the
+    patient's centre) each CAPTURED AND RECONSTRUCTED anew: the camera sees the moved patient, the pipeline runs
+    from the images (fiducial start), and the pose is judged against that placement's truth."""
+    from carmnav.demo._room import default_room
+    from carmnav.geometry import apply
+
+    truth0 = default_room(ph).tracker_from_ct
+    centre = apply(truth0, ph.skin_mesh().vertices.mean(axis=0))
+    rows = []
+    for k in range(seed0, seed0 + n):
+        m = random_placement(np.random.default_rng(k))
+        about = np.eye(4)
+        about[:3, 3] = centre
+        truth = about @ m @ np.linalg.inv(about) @ truth0
+        row, _, _ = run_case(ph, texture, noise_seed + k, images, width, tracker_from_ct=truth)
+        s = row["scores"].get("surface_to_ct", {})
+        ok = bool(s and s["translation_error_mm"] < tol_mm and s["rotation_error_deg"] < tol_deg)
+        rows.append({"seed": k, "translation_error_mm": s.get("translation_error_mm"),
+                     "rotation_error_deg": s.get("rotation_error_deg"), "ok": ok,
+                     "markers_found": row["scores"]["markers"]["found"], "s": row["reconstruct_s"]})
+        print(f"  placement {k}: {fmt(s.get('translation_error_mm'))} mm / {fmt(s.get('rotation_error_deg'))} deg, "
+              f"{row['scores']['markers']['found']} markers, {'ok' if ok else 'FAILED'}", flush=True)
+    return {"n": n, "seed0": seed0, "success_rate": float(np.mean([r["ok"] for r in rows])), "rows": rows}
+
+
 def fmt(v) -> str:
     return "n/a" if v is None else f"{v:.2f}"
 
@@ -121,6 +154,8 @@ def main(argv=None) -> None:
     ap.add_argument("--placement-seed0", type=int, default=0, help="first placement seed (tune on others)")
     ap.add_argument("--placement-inits", nargs="+", default=["markers"], choices=["markers", "fpfh"],
                     help="surface-to-CT initialisations of the placement study (fpfh: no fiducials; slow)")
+    ap.add_argument("--recaptures", type=int, default=0, help="seeded placements each captured and reconstructed "
+                    "anew (the first texture; noise seed: the first seed + the placement seed)")
     ap.add_argument("--out", default="bench-recon.json")
     a = ap.parse_args(argv)
     from carmnav.io import write_json
@@ -171,6 +206,19 @@ def main(argv=None) -> None:
         for h, (tr, rot) in e.items():
             print(f"| {h} | {100 * study['success_rate'][h]:.0f} % | {np.median(tr):.2f} / {tr.max():.2f} | "
                   f"{np.median(rot):.2f} / {rot.max():.2f} |")
+    if a.recaptures:
+        print()
+        print(f"surface-to-CT over {a.recaptures} placements (seeds {a.placement_seed0}..."
+              f"{a.placement_seed0 + a.recaptures - 1}), each captured and reconstructed anew ({a.textures[0]}):")
+        study = recapture_study(ph, a.textures[0], a.seeds[0], a.recaptures, a.placement_seed0, a.images, a.width)
+        out["recaptures"] = study
+        tr = np.array([r["translation_error_mm"] if r["translation_error_mm"] is not None else np.inf
+                       for r in study["rows"]])
+        rot = np.array([r["rotation_error_deg"] if r["rotation_error_deg"] is not None else np.inf
+                        for r in study["rows"]])
+        print(f"within 5 mm / 3 deg: {100 * study['success_rate']:.0f} %; translation error median / max "
+              f"{np.median(tr):.2f} / {tr.max():.2f} mm; rotation error median / max {np.median(rot):.2f} / "
+              f"{rot.max():.2f} deg")
     write_json(a.out, out)
 
 
