@@ -4,7 +4,9 @@ recorded while the rest complete, a rerun skips finished cases, a dead scheduler
 from __future__ import annotations
 
 import json
+import re
 import socket
+from pathlib import Path
 
 import cloudpickle
 import pytest
@@ -124,39 +126,61 @@ def test_bad_cases_are_input_errors(tmp_path):
 
 
 def test_an_address_that_is_not_a_dask_scheduler_is_a_clear_error(tmp_path):
-    """A TCP server that answers with an HTTP error (not the dask protocol): one-line InputError, nothing run."""
-    import threading
+    """A TCP server that answers with an HTTP error (not the dask protocol): one-line InputError, nothing run.
 
-    srv = socket.socket()
-    srv.bind(("127.0.0.1", 0))
-    srv.listen(4)
-    srv.settimeout(10)
+    Run in a subprocess: in this process, a LocalCluster started after the failed connection sometimes hung
+    (twice in two sessions, in the test that followed), so the failed client's leftovers stay in their own
+    process."""
+    import subprocess
+    import sys
+    import textwrap
 
-    def serve():
-        for _ in range(4):
-            try:
-                conn, _ = srv.accept()
-            except OSError:
-                return
-            with conn:
-                conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n" * 8)
+    script = textwrap.dedent("""
+        import socket, sys, threading
+        from carmnav.errors import InputError
+        from carmnav.evaluation import run_cases
+        sys.path.insert(0, sys.argv[2])
+        from _evaluation_cases import monte_carlo_case
 
-    t = threading.Thread(target=serve, daemon=True)
-    t.start()
-    try:
-        with pytest.raises(InputError, match=r"^scheduler tcp://127\.0\.0\.1:\d+ (did not answer|answered but not)"):
-            run_cases(monte_carlo_case, _cases(2), tmp_path / "r", scheduler=f"tcp://127.0.0.1:{srv.getsockname()[1]}",
-                      timeout_s=2, progress=False)
-    finally:
-        srv.close()
+        srv = socket.socket()
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(4)
+        srv.settimeout(10)
+
+        def serve():
+            for _ in range(4):
+                try:
+                    conn, _ = srv.accept()
+                except OSError:
+                    return
+                with conn:
+                    conn.sendall(b"HTTP/1.1 400 Bad Request\\r\\nContent-Length: 0\\r\\n\\r\\n" * 8)
+
+        threading.Thread(target=serve, daemon=True).start()
+        try:
+            run_cases(monte_carlo_case, {"mc-000": {"seed": 1}}, sys.argv[1],
+                      scheduler=f"tcp://127.0.0.1:{srv.getsockname()[1]}", timeout_s=2, progress=False)
+        except InputError as e:
+            print("INPUTERROR", e)
+    """)
+    here = str(Path(__file__).resolve().parent)
+    res = subprocess.run([sys.executable, "-c", script, str(tmp_path / "r"), here], capture_output=True,
+                         text=True, encoding="utf-8", timeout=120)
+    line = next((x for x in res.stdout.splitlines() if x.startswith("INPUTERROR")), "")
+    assert re.match(r"^INPUTERROR scheduler tcp://127\.0\.0\.1:\d+ (did not answer|answered but not)", line), \
+        res.stdout + res.stderr
     assert not list((tmp_path / "r" / CASES_FOLDER).glob("*.json"))
 
 
-def test_numpy_results_are_stored_as_plain_json(client, tmp_path):
+def test_numpy_results_are_stored_as_plain_json(tmp_path):
     import numpy as np
     from _evaluation_cases import numpy_case
 
-    batch = run_cases(numpy_case, {"a": {"seed": 4}}, tmp_path / "r", client=client, progress=False)
+    # Its own in-process cluster: twice (once in each of two sessions), on the module's process cluster right
+    # after the test above, this test waited forever with the workers gone and only their nannies alive (cause
+    # not found); what it checks is the JSON storage, not the processes. The case timeout bounds any wait.
+    batch = run_cases(numpy_case, {"a": {"seed": 4}}, tmp_path / "r", workers=1, processes=False,
+                      case_timeout_s=120.0, progress=False)
     rng = np.random.default_rng(4)
     assert batch.results()["a"] == {"x": rng.standard_normal(), "v": rng.integers(0, 9, 3).tolist(), "n": 4,
                                     "bad": None}
@@ -182,10 +206,14 @@ def test_a_hung_case_times_out_and_the_rest_complete(tmp_path):
 
 
 def test_a_worker_that_dies_fails_only_its_case(tmp_path):
+    import dask
     from _evaluation_cases import dying_case
 
     cases = {"dies": {"seed": 0, "die": True}, **{f"ok{k}": {"seed": k} for k in range(3)}}
-    batch = run_cases(dying_case, cases, tmp_path / "r", workers=2, case_timeout_s=60.0, progress=False)
+    # no retries: by default the scheduler reruns a task whose worker died (allowed-failures 3), so the dying
+    # case would also end the worker an ok case is about to run on; the harness's property is about one death
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        batch = run_cases(dying_case, cases, tmp_path / "r", workers=2, case_timeout_s=60.0, progress=False)
     assert [r.case_id for r in batch.failed] == ["dies"]
     assert batch.results() == {f"ok{k}": {"seed": k} for k in range(3)}
 
