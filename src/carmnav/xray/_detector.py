@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from carmnav.errors import InputError
+from carmnav.xray._lookup import lookup
 from carmnav.xray._materials import get_material
 from carmnav.xray._spectrum import mass_attenuation
 
@@ -72,9 +72,4 @@ DETECTORS = {
 
 def get_detector(name) -> Detector:
     """A built-in detector by name ("csi", "ii"), or ``name`` itself when it is a :class:`Detector`."""
-    if isinstance(name, Detector):
-        return name
-    det = DETECTORS.get(str(name))
-    if det is None:
-        raise InputError(f"unknown detector {name!r}; use one of {', '.join(DETECTORS)}")
-    return det
+    return lookup(name, DETECTORS, Detector, "detector")

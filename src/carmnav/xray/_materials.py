@@ -18,6 +18,7 @@ import numpy as np
 from carmnav.ct import LabelMap, Volume
 from carmnav.drr import DRRVolume, render
 from carmnav.errors import InputError, LabelError, VolumeFileError
+from carmnav.xray._lookup import lookup
 
 __all__ = [
     "DEEPDRR_THRESHOLDS_HU",
@@ -71,12 +72,7 @@ MATERIALS: dict[str, Material] = {m.name: m for m in (
 
 def get_material(name) -> Material:
     """A built-in material by name, or ``name`` itself when it is a :class:`Material`."""
-    if isinstance(name, Material):
-        return name
-    mat = MATERIALS.get(str(name))
-    if mat is None:
-        raise InputError(f"unknown material {name!r}; use one of {', '.join(MATERIALS)}")
-    return mat
+    return lookup(name, MATERIALS, Material, "material")
 
 
 def density_from_hu(hu) -> np.ndarray:
