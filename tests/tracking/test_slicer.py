@@ -134,7 +134,11 @@ def test_export_with_the_ct_places_ct_skin_and_preview(tmp_path, phantom_coarse)
     names = {p.name for p in export_slicer(tmp_path / "s", plan, ph.volume, t_ct, skin, preview_factor=1)}
     assert {"CtToTracker.tfm", "ct.nrrd", "preview.nrrd", "skin.vtk"} <= names
     assert np.allclose(read_slicer_transform(tmp_path / "s" / "CtToTracker.tfm"), t_ct, atol=1e-9)
+    header = (tmp_path / "s" / "ct.nrrd").read_bytes()[:400]
+    assert b"encoding: gzip" in header  # written compressed in one pass
+    assert not list((tmp_path / "s").glob("*.raw.nrrd")) and not list((tmp_path / "s").glob(".*"))
     ct = sitk.ReadImage(str(tmp_path / "s" / "ct.nrrd"))
+    assert np.array_equal(sitk.GetArrayFromImage(ct).transpose(2, 1, 0), np.round(ph.volume.hu).astype(np.int16))
     for ijk in [(0, 0, 0), (5, 7, 3)]:
         p_lps = np.array(ct.TransformIndexToPhysicalPoint(ijk))
         assert np.allclose(F * p_lps, apply(ph.volume.ct_from_voxel, np.array(ijk, float)), atol=1e-3)

@@ -415,7 +415,7 @@ def load_labels(path, names=None) -> LabelMap:
     return _LoadedLabelMap(arr.astype(np.int32), affine, names, missing_names_file=missing)
 
 
-def _save_array(arr, affine, path, dtype):
+def _save_array(arr, affine, path, dtype, compress=False):
     path = Path(path)
     suffix = _suffix(path)
     if suffix in _NIFTI:
@@ -434,12 +434,15 @@ def _save_array(arr, affine, path, dtype):
         img.SetSpacing(spacing.tolist())
         img.SetDirection((lps[:3, :3] / spacing).ravel().tolist())
         img.SetOrigin(lps[:3, 3].tolist())
-        return atomic_write(path, lambda p: sitk.WriteImage(img, str(p)), suffix=suffix)
+        return atomic_write(path, lambda p: sitk.WriteImage(img, str(p), bool(compress)), suffix=suffix)
     raise VolumeFileError(f"{path}: cannot write format {suffix!r}; use .nii.gz, .nrrd or .mha")
 
 
-def save_volume(volume: Volume, path, dtype=np.int16) -> Path:
+def save_volume(volume: Volume, path, dtype=np.int16, compress: bool = False) -> Path:
     """Write a volume (HU, default int16, rounded) to NIfTI, NRRD or MetaImage, atomically.
+
+    ``compress`` gzips the data of a NRRD or MetaImage (SimpleITK's ``useCompression``); a NIfTI is compressed
+    when its name ends in ``.nii.gz``.
 
     Raises :class:`~carmnav.errors.VolumeFileError` when the values do not fit an integer ``dtype`` (they
     would wrap around, e.g. 40000 HU to -25536); save those with ``dtype=np.float32``.
@@ -454,7 +457,7 @@ def save_volume(volume: Volume, path, dtype=np.int16) -> Path:
                 f"{path}: volume values span [{lo:.0f}, {hi:.0f}], outside the {np.dtype(dtype).name} range "
                 f"[{info.min}, {info.max}]; save with dtype=np.float32"
             )
-    return _save_array(hu, volume.ct_from_voxel, path, dtype)
+    return _save_array(hu, volume.ct_from_voxel, path, dtype, compress)
 
 
 def save_labels(label_map: LabelMap, path) -> Path:

@@ -165,25 +165,6 @@ def box_mesh(tracker_from_box, lo, hi):
     return Mesh(v, np.array(faces), None, "tracker")
 
 
-def _save_compressed_nrrd(volume, path: Path) -> Path:
-    """The CT as a gzip-compressed NRRD: carmnav.ct.save_volume (which converts RAS to the file's LPS) into a
-    temporary file, rewritten compressed by SimpleITK, then moved into place atomically."""
-    import SimpleITK as sitk
-
-    from carmnav.ct import save_volume
-
-    def _write(p):
-        raw = p.with_name(p.stem + ".raw.nrrd")
-        try:
-            save_volume(volume, raw)
-            sitk.WriteImage(sitk.ReadImage(str(raw)), str(p), True)
-        finally:
-            raw.unlink(missing_ok=True)
-
-    atomic_write(path, _write, suffix=".nrrd")
-    return path
-
-
 def export_slicer(out_dir, plan: dict, volume=None, tracker_from_ct=None, skin=None, preview_factor: int = 2,
                   device=None) -> list[Path]:
     """Write one session for 3D Slicer into ``out_dir`` (created; existing files of the same names are replaced,
@@ -223,7 +204,9 @@ def export_slicer(out_dir, plan: dict, volume=None, tracker_from_ct=None, skin=N
 
         t_ct = _rigid(tracker_from_ct, "tracker_from_ct")
         written.append(write_slicer_transform(out / "CtToTracker.tfm", t_ct))
-        written.append(_save_compressed_nrrd(volume, out / "ct.nrrd"))
+        from carmnav.ct import save_volume
+
+        written.append(save_volume(volume, out / "ct.nrrd", compress=True))
         small = proj.downsampled(preview_factor) if preview_factor > 1 else proj
         written.append(write_detector_image(out / "preview.nrrd", render(volume, t_ct, small), small))
         if skin is not None:
