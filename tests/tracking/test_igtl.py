@@ -260,3 +260,51 @@ def test_position_messages_give_the_pose_of_their_quaternion():
         for name, t in (("Full", [10, -20, 30]), ("Short", [1, 2, 3])):
             m = server.poses()[name].tracker_from_body
             assert np.allclose(m[:3, :3], r.as_matrix(), atol=1e-6) and np.allclose(m[:3, 3], t, atol=1e-5)
+
+
+def test_guide_over_openigtlink_plans_the_move_order_from_the_live_start(tmp_path):
+    """The collision-free order is planned from the C-arm's first live reading, not from the home pose or the
+    planner's start: the docs/motion.md move (the orbital must swing before the lift clears the table) streamed as
+    the live start gives plan_order's own answer for that start, which is not the base-first chain order."""
+    pytest.importorskip("fcl")
+    from types import SimpleNamespace
+
+    from carmnav.demo._room import default_room, demo_base_pose
+    from carmnav.guidance import BASE_FIRST_ORDER
+    from carmnav.io import write_json
+    from carmnav.kinematics import JOINT_KEYS, joints_from_user, joints_to_dict
+    from carmnav.motion import Environment, plan_order, table_obstacle
+    from carmnav.phantom import PhantomConfig
+    from carmnav.planning import Table
+
+    start = joints_from_user(np.array([0, 0, 0, 43.27, 0, 100, 0, 45.84]))
+    goal = joints_from_user(np.array([0, 0, 0, 196.32, 0, 100, 0, -7.45]))
+    t_base = demo_base_pose()
+    room = default_room(SimpleNamespace(config=PhantomConfig()))
+    table = {"min_mm": list(room.table_min_mm), "max_mm": list(room.table_max_mm)}
+    write_json(tmp_path / "plan.json", {
+        "source_pose": {}, "mode": "translation", "tracker_from_base": t_base,
+        "tracker_from_source": t_base @ DEVICE.fk(goal), "inputs": {"table": table},
+        "joints_mobile_base": {"device": DEVICE.name, "joints": joints_to_dict(goal), "reachable": True}})
+    env = Environment(t_base, [table_obstacle(Table(room.table_min_mm, room.table_max_mm))])
+    direct = plan_order(DEVICE, start, goal, env)
+    assert direct.order is not None and direct.order != tuple(BASE_FIRST_ORDER)
+    fr = DEVICE.frames(start)
+    poses = {"CartToTracker": (t_base @ fr["cart"]).tolist(),
+             "HousingToTracker": (t_base @ fr["source"] @ default_carm_bodies().source_from_housing).tolist()}
+    port = free_port()
+    guide = subprocess.Popen([sys.executable, "-m", "carmnav", "guide", "--plan", str(tmp_path / "plan.json"),
+                              "--tracker", f"igtl://127.0.0.1:{port}", "--timeout-s", "4.5", "--log",
+                              str(tmp_path / "log.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)
+    _client_stream(port, tmp_path / "got.json", poses).communicate(timeout=60)
+    _, err = guide.communicate(timeout=60)
+    assert guide.returncode == 1, err  # not done: nobody moved the C-arm
+    assert "first complete tracker reading" in err
+    shown = [s for s in json.loads((tmp_path / "log.json").read_text())["states"] if s["joints"] is not None]
+    assert len(shown) > 10
+    want = [JOINT_KEYS[i] for i in direct.order]
+    for s in shown:  # every state shown, the first included, lists its moves in the live start's order
+        assert [m["joint"] for m in s["moves"]] == want
+        assert abs(s["joints"]["orbital_deg"] - 45.84) < 0.01
+    assert shown[0]["next_move"]["joint"] == "orbital_deg"

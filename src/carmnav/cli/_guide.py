@@ -114,7 +114,7 @@ def _register_guide(app: typer.Typer) -> None:
             from carmnav.io import read_xray
 
             xray = read_xray(preview)
-        order = _move_order(p, device, target, q0, tracker, path_check, session, margin_mm)
+        order, order_from_start = _move_order(p, device, target, q0, tracker, path_check, session, margin_mm)
         g = Guide(target, device, max_age_s=max_age_s, order=order)
         records = []
         if tracker == "sim":
@@ -145,7 +145,7 @@ def _register_guide(app: typer.Typer) -> None:
                 typer.echo(f"{'done' if run.done else 'not done'} after {run.steps} frames ({run.time_s:.1f} s "
                            f"simulated), {run.moves} moves, {stopped} stopped states")
             else:
-                final = _live(g, trk, op, timeout_s, records)
+                final = _live(g, trk, op, timeout_s, records, order_from_start)
         finally:
             close = getattr(trk, "close", None)
             if close:
@@ -173,22 +173,15 @@ def _plan_environment(plan: dict, tracker_from_base):
 
 def _move_order(plan, device, target, q0, tracker, path_check, session, margin_mm):
     """The joint order guidance shows: base first, then the arm in an order whose one-joint-at-a-time path from
-    the start keeps ``margin_mm`` (carmnav.motion.plan_order). With a live tracker the start is not known here:
-    the plan's own collision-free order (plan.json "motion", from the planner's start) or base first, said so."""
+    the start keeps ``margin_mm`` (carmnav.motion.plan_order). Returns (order, order_from_start): with the
+    simulated tracker the start ``q0`` is known and the order is planned now (order_from_start None); with a live
+    tracker the start is the first complete reading, so ``order_from_start(q)`` plans it then (:func:`_live`)."""
     from carmnav.guidance import BASE_FIRST_ORDER
     from carmnav.kinematics import JOINT_NAMES
 
     if not path_check:
-        return BASE_FIRST_ORDER
-    if tracker != "sim":
-        m = plan.get("motion") or {}
-        if m.get("order") and m.get("base") == target.base:
-            typer.echo("order: the plan's collision-free order from the planner's start joints (the live start "
-                       "is not known before the first frame)", err=True)
-            return tuple(JOINT_NAMES.index(n) for n in m["order"])
-        typer.echo("order: base first, then the arm in chain order (the plan records no collision-free order; "
-                   "the path is not checked)", err=True)
-        return BASE_FIRST_ORDER
+        return BASE_FIRST_ORDER, None
+    margin_mm = _positive(margin_mm, "--margin-mm")
     try:
         from carmnav.motion import environment_from_scene, plan_order
 
@@ -198,20 +191,34 @@ def _move_order(plan, device, target, q0, tracker, path_check, session, margin_m
             env = environment_from_scene(load_session(session, device=device))
         else:
             env = _plan_environment(plan, target.tracker_from_base)
-        found = plan_order(device, q0, target.q, env, margin_mm=_positive(margin_mm, "--margin-mm"))
     except ImportError:
+        m = plan.get("motion") or {}
+        if tracker != "sim" and m.get("order") and m.get("base") == target.base:
+            typer.echo("order: the plan's collision-free order from the planner's start joints (python-fcl is not "
+                       "installed, so the path from the live start is not checked: pip install 'carmnav[motion]')",
+                       err=True)
+            return tuple(JOINT_NAMES.index(n) for n in m["order"]), None
         typer.echo("order: base first (python-fcl is not installed: pip install 'carmnav[motion]' to check the "
                    "path)", err=True)
-        return BASE_FIRST_ORDER
-    if found.order is None:
-        typer.echo(f"carmnav: no collision-free path to the plan: {found.reason}; nothing was moved. Move the "
-                   "obstacle or the C-arm's start, or lower --margin-mm", err=True)
-        raise typer.Exit(1)
-    return found.order
+        return BASE_FIRST_ORDER, None
+
+    def order_from(q_start):
+        found = plan_order(device, q_start, target.q, env, margin_mm=margin_mm)
+        if found.order is None:
+            typer.echo(f"carmnav: no collision-free path to the plan: {found.reason}; nothing was moved. Move the "
+                       "obstacle or the C-arm's start, or lower --margin-mm", err=True)
+            raise typer.Exit(1)
+        return found.order
+
+    if tracker != "sim":
+        typer.echo("order: planned from the first complete tracker reading (the live start)", err=True)
+        return BASE_FIRST_ORDER, order_from
+    return order_from(q0), None
 
 
-def _live(g, trk, op, timeout_s, records):
-    """Real-time loop with a rich live display; returns the last state (Ctrl-C ends it)."""
+def _live(g, trk, op, timeout_s, records, order_from_start=None):
+    """Real-time loop with a rich live display; returns the last state (Ctrl-C ends it). ``order_from_start(q)``
+    (see :func:`_move_order`) sets the move order from the first complete reading, before any move is shown."""
     from rich.live import Live
 
     from carmnav.guidance import state_table
@@ -227,7 +234,12 @@ def _live(g, trk, op, timeout_s, records):
         with Live(refresh_per_second=10, transient=False) as live:
             while True:
                 now = clock()
-                state = g.update(trk.latest(now), now)
+                frame = trk.latest(now)
+                state = g.update(frame, now)
+                if order_from_start is not None and state.q is not None:
+                    g.order = order_from_start(state.q)  # the Guide is this call's own: its order is set once here
+                    order_from_start = None
+                    state = g.update(frame, now)  # the same frame, its moves listed in that order
                 if server is not None and state.status == "stopped" and server.n_clients == 0:
                     state = replace(state, message=state.message + " (no OpenIGTLink client connected: the tracker "
                                     "connection is lost or not made yet)")

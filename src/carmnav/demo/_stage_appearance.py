@@ -57,16 +57,26 @@ def run(ctx: DemoContext) -> StageResult:
                                    text=f"The appearance model was not built: the reconstruction libraries (pycolmap, "
                                         f"Open3D, OpenCV) cannot be loaded: {why}. The later stages start from the "
                                         "registration's own initial pose."), {"skipped": why})
+    from carmnav.demo._subject import CtSubject
     from carmnav.reconstruction import CaptureConfig, evaluate, reconstruct, simulate_capture
 
     ph = ctx.state.get("phantom") or make_phantom(ctx.seed)
-    # quick: 6 views are too few for the wide flank-seeing sweep (19 deg steps); a plain orbital sweep instead
-    cfg = CaptureConfig(n_images=6, width=320, height=240, orbital_range_deg=(-35.0, 35.0), cart_shift_mm_per_deg=0.0,
-                        seed=ctx.seed) if ctx.quick else \
-        CaptureConfig(n_images=16, width=640, height=480, seed=ctx.seed)
+    # quick: 6 views are too few for the wide flank-seeing sweep (19 deg steps); a plain orbital sweep instead on
+    # the phantom. On a CT subject 6 (or 10) views triangulated 2 (4) markers and the surface match was off by
+    # 366 (23) mm; the wide sweep's 16 views at the quick image size found 6 and 1.0 mm (chest CT, L1)
+    if not ctx.quick:
+        cfg = CaptureConfig(n_images=16, width=640, height=480, seed=ctx.seed)
+    elif isinstance(ph, CtSubject):
+        cfg = CaptureConfig(n_images=16, width=320, height=240, seed=ctx.seed)
+    else:
+        cfg = CaptureConfig(n_images=6, width=320, height=240, orbital_range_deg=(-35.0, 35.0),
+                            cart_shift_mm_per_deg=0.0, seed=ctx.seed)
     cap = simulate_capture(ph, cfg)
+    # a CT subject's skin is its body's outer surface: a chest CT's -500 HU isosurface (the default) also wraps the
+    # lungs, which pulls the surface match inwards
+    ct_skin = ph.skin_mesh() if isinstance(ph, CtSubject) else None
     model = reconstruct(cap.images, cap.tracked, cap.intrinsics, marker_set=(cap.marker_ids, cap.markers_tracker),
-                        ct=ph.volume)
+                        ct=ph.volume, ct_skin=ct_skin)
     scores = evaluate(model, cap)
     ctx.state["tracker_from_ct_surface"] = model.tracker_from_ct
     m, d, s = scores["markers"], scores.get("dense", {}), scores.get("surface_to_ct", {})
