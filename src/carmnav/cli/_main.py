@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 import typer
@@ -73,6 +74,10 @@ def fail(message: str) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Run the CLI; an :class:`InputError` becomes ``carmnav: error: ...`` on stderr and exit code 2."""
+    if "NUMPY_MADVISE_HUGEPAGE" not in os.environ:  # the user's own choice of NumPy's switch wins
+        from carmnav._memory import numpy_hugepages
+
+        numpy_hugepages(False)  # large CT arrays fill several times faster without it (carmnav._memory)
     try:
         app(args=argv, standalone_mode=True)
     except InputError as e:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from carmnav._atomic import atomic_write
+from carmnav._memory import empty
 from carmnav.ct._volume import LabelMap, Volume
 from carmnav.errors import LabelError, VolumeFileError
 
@@ -169,7 +170,7 @@ def _nifti_float32(img, raw: bytes | None, shape) -> np.ndarray:
         src = np.asanyarray(proxy.get_unscaled()).reshape(shape, order="F")  # a memory map
     if not (np.issubdtype(src.dtype, np.number) or src.dtype == bool):
         raise VolumeFileError(f"{img.get_filename() or 'NIfTI file'}: voxel type {src.dtype} is not numeric")
-    out = np.empty(shape, dtype=np.float32, order="F")
+    out = empty(shape, dtype=np.float32, order="F")  # no huge-page advice: see carmnav._memory
     step = max(1, -(-shape[2] // 16))
     exact32 = not unscaled and _float32_scaling_is_exact(src.dtype, float(slope), float(inter))
 

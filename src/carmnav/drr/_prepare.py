@@ -22,6 +22,7 @@ from functools import cached_property
 
 import numpy as np
 
+from carmnav._memory import empty
 from carmnav.ct import MU_WATER_PER_MM, LabelMap, Volume
 from carmnav.drr._kernels import PAD
 from carmnav.drr._prepare_kernels import fill_layout, occupied_box, prefix_tables
@@ -140,7 +141,7 @@ def _offsets(source: _Source, shape, perm) -> list[np.ndarray]:
 
 def _build_layout(source: _Source, shape, perm) -> np.ndarray:
     """The kernels' padded copy with voxel axes ``perm`` (contiguous last), read-only."""
-    out = np.empty(tuple(shape[v] + 2 * PAD for v in perm), dtype=np.float32)
+    out = empty(tuple(int(shape[v]) + 2 * PAD for v in perm), dtype=np.float32)  # see carmnav._memory
     mask, use_mask, convert, mw, use_thr, thr, use_range, lo, hi = source.params()
     o0, o1, o2 = _offsets(source, shape, perm)
     fill_layout(source.flat, o0, o1, o2, mask, use_mask, convert, mw, use_thr, thr, use_range, lo, hi, out)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from carmnav._memory import empty
 from carmnav.drr._kernels import PAD, PREFIX_BLOCK, PREFIX_SHIFT
 
 __all__ = ["PREFIX_BLOCK", "PREFIX_SHIFT", "block_prefix_reference", "block_prefix_sums", "fill_layout",
@@ -160,11 +161,11 @@ def prefix_tables(vol: np.ndarray, blocked: bool | None = None) -> tuple[np.ndar
     if blocked is None:
         blocked = vol.size > FULL_PREFIX_MAX_VOXELS
     if not blocked:
-        full = np.empty(vol.shape, dtype=np.float64)
+        full = empty(vol.shape, dtype=np.float64)  # large: no huge-page advice (carmnav._memory)
         full_prefix_sums(vol, full)
         full.setflags(write=False)
         return full, _NO_BLOCKS
-    local = np.empty(vol.shape, dtype=np.float32)
+    local = empty(vol.shape, dtype=np.float32)
     blocks = np.empty(vol.shape[:2] + (-(-vol.shape[2] // PREFIX_BLOCK),), dtype=np.float64)
     block_prefix_sums(vol, local, blocks)
     local.setflags(write=False)
