@@ -20,4 +20,5 @@ def sim_setup(tmp_path_factory):
     r0 = default_room(ph)
     spec = room_spec(r0.tracker_from_ct, r0.table_min_mm, r0.table_max_mm, demo_base_pose(), phantom_spacing_mm=2.0,
                      detector_factor=16)
-    return {"phantom": ph, "plan": plan, "spec": spec, "room": make_room(spec, ph), "truth": r0.tracker_from_ct}
+    return {"phantom": ph, "plan": plan, "spec": spec, "room": make_room(spec, ph), "truth": r0.tracker_from_ct,
+            "roi": ctx.roi}

@@ -79,7 +79,7 @@ def _fmt(v, nd=3):
 
 
 def run(ctx: DemoContext, *, n: int | None = None, workers: int = 1, processes: bool = False,
-        scheduler: str = "local", progress: bool = False) -> StageResult:
+        scheduler: str = "local", progress: bool = False, fine: bool = True) -> StageResult:
     """The experiment on the phantom of ``ctx`` and the planning stage's plan (with the registered CT pose when
     registration ran, else the truth). n : repetitions per setting (default :data:`N_FULL`, :data:`N_QUICK` when
     quick); workers, processes, scheduler, progress : :func:`carmnav.evaluation.run_cases` (the demo: one thread)."""
@@ -106,7 +106,7 @@ def run(ctx: DemoContext, *, n: int | None = None, workers: int = 1, processes: 
     res = run_experiment(spec, plan, t_reg, ctx.out_dir / "experiment", n=n, seed=ctx.seed, workers=workers,
                          processes=processes, scheduler=scheduler, progress=progress, room=make_room(spec, ph),
                          sections=sections,
-                         calibration_shots=6 if ctx.quick else None)
+                         calibration_shots=6 if ctx.quick else None, fine=fine)
     summ, acc = res["summary"], res["acceptance"]
     table = {"repetitions per setting": n, "detector (px)": " x ".join(map(str, res["detector_px"])),
              "acceptance threshold (CC, median on the 5 mm / 0.5 deg boundary)": round(acc["threshold"], 4),
@@ -117,7 +117,8 @@ def run(ctx: DemoContext, *, n: int | None = None, workers: int = 1, processes: 
                 f"{v['rotation_deg']:.3f} / {v['roi_centre_mm']:.2f}")
     keys = ("cc_mean", "cc_min", "cc_first_mean", "exposures_mean", "exposures_max", "one_exposure_fraction",
             "success_fraction", "unreachable", "blocked", "source_error_mm_mean", "beam_error_deg_mean",
-            "roll_error_deg_mean", "collisions", "min_clearance_mm", "simulated_s_mean", "moves_mean")
+            "roll_error_deg_mean", "collisions", "min_clearance_mm", "simulated_s_mean", "moves_mean",
+            "cc_vs_plan_mean", "fine_met_fraction")
     per = {f"{LABELS[s]}: {k}": _fmt(st[k]) for s, st in summ["settings"].items() for k in keys}
     goals = {k: _fmt(v) for k, v in summ["goals"].items()}
     goals["setting 3 succeeds where setting 2 cannot reach (fraction of setting-3 starts)"] = _fmt(
@@ -130,7 +131,13 @@ def run(ctx: DemoContext, *, n: int | None = None, workers: int = 1, processes: 
     if guided:
         figs.append(("The motion of one 8-DoF guided run: every true joint against time, base first.",
                      _path_figure(guided[0])))
-    results = {k: res[k] for k in ("sections", "acceptance", "detector_px", "summary", "failed")}
+    if res.get("fine"):
+        f = res["fine"]
+        table["fine alignment: focal spot x / y / z (mm), tilt about x / y (deg), roll (deg), frames"] = (
+            " / ".join(f"{v:.3f}" for v in f["shift_mm"]) + ", " + " / ".join(f"{v:.4f}" for v in f["tilt_deg"])
+            + f", {f['roll_deg']:.3f}, {f['frames']}")
+    results = {k: res[k] for k in ("sections", "acceptance", "detector_px", "summary", "failed", "sensitivity",
+                                   "fine")}
     results["cases"] = {c: {k: v for k, v in r.items() if k != "trajectory"} for c, r in res["cases"].items()}
     results["n"] = n
     section = Section(

@@ -48,14 +48,15 @@ def _floating(room, room_key: str, t_reg, t_plan) -> np.ndarray:
 
 
 def positioning_case(setting: int, seed: int, room: dict, plan: dict, tracker_from_ct_registered, accept_cc: float,
-                     base_start=None) -> dict:
+                     base_start=None, fine: dict | None = None) -> dict:
     """One positioning run.
 
     setting : 1, 2 or 3 (:data:`SETTINGS`); seed : the run's seed (start, operator, tracker noise, X-ray noise);
     room : a :func:`carmnav.sim.room_spec`; plan : :func:`plan_for_cases`; tracker_from_ct_registered : (4, 4)
     the registration's pose (the floating image's); accept_cc : the acceptance threshold;
     base_start : None (drawn from the seed: near the nominal spot for settings 1 and 2, anywhere in the tracking
-    volume for 3) or [base_x mm, base_y mm, base_yaw rad].
+    volume for 3) or [base_x mm, base_y mm, base_yaw rad];
+    fine : settings 2 and 3: the fine-alignment phase's :class:`carmnav.guidance.FineAlignment` keywords, or None.
     Returns the run's JSON-able result (:func:`carmnav.sim.guided_positioning`, :func:`carmnav.sim.
     manual_positioning`) with ``setting``, ``seed``, ``q_start`` and, for setting 3,
     ``fixed_base_reachable_at_start`` (would setting 2 reach the plan from this start).
@@ -84,7 +85,8 @@ def positioning_case(setting: int, seed: int, room: dict, plan: dict, tracker_fr
         res = manual_positioning(r, plan, q0, floating, accept_cc, seed=seed)
     else:
         res = guided_positioning(r, plan, SETTINGS[setting], q0, floating, accept_cc, seed=seed,
-                                 tracker_from_ct_registered=np.asarray(tracker_from_ct_registered, float))
+                                 tracker_from_ct_registered=np.asarray(tracker_from_ct_registered, float),
+                                 fine=fine)
     res.update(setting=setting, seed=int(seed), q_start=q0.tolist())
     if setting == 3:
         res["fixed_base_reachable_at_start"] = fixed_base_reachable(r, plan, q0)
@@ -92,9 +94,10 @@ def positioning_case(setting: int, seed: int, room: dict, plan: dict, tracker_fr
 
 
 def positioning_cases(n: int, room: dict, plan: dict, tracker_from_ct_registered, accept_cc: float, *,
-                      seed: int = 0, settings=(1, 2, 3)) -> dict[str, dict]:
+                      seed: int = 0, settings=(1, 2, 3), fine: dict | None = None) -> dict[str, dict]:
     """{case_id: params}: ``n`` repetitions of each setting; repetition k of every setting uses seed ``seed + k``
-    (one repetition set: the three settings with the same seed). Seeds must stay below the calibration seed."""
+    (one repetition set: the three settings with the same seed). Seeds must stay below the calibration seed.
+    fine : the guided settings' fine-alignment keywords (:func:`positioning_case`), or None."""
     from carmnav.sim import CALIBRATION_SEED
 
     if int(n) < 1:
@@ -102,6 +105,8 @@ def positioning_cases(n: int, room: dict, plan: dict, tracker_from_ct_registered
     if seed + n > CALIBRATION_SEED:
         raise InputError(f"run seeds must stay below the calibration seed {CALIBRATION_SEED}; use a smaller seed")
     t_reg = np.asarray(tracker_from_ct_registered, float).tolist()
+    extra = {} if fine is None else {"fine": json.loads(json.dumps(fine))}
     return {f"s{s}-r{k:03d}": {"setting": int(s), "seed": int(seed + k), "room": room, "plan": plan,
-                               "tracker_from_ct_registered": t_reg, "accept_cc": float(accept_cc)}
+                               "tracker_from_ct_registered": t_reg, "accept_cc": float(accept_cc),
+                               **(extra if s != 1 else {})}
             for k in range(int(n)) for s in settings}

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from carmnav.geometry import from_rotvec
+
 __all__ = ["phantom_registration_case", "phantom_registration_cases", "physics_registration_case",
            "physics_registration_cases", "planning_ct", "physics_xrays"]
 
@@ -151,6 +153,35 @@ def _target_scene(scene: str, phantom_seed: int, phantom_spacing_mm: float):
     return vol, apply(lab.ct_from_voxel, ijk[:: max(1, len(ijk) // 4000)])
 
 
+def _scene_planning_ct(patient, c_ct, spacing_factor, noise_hu, warp_mm, planning_seed):
+    """The planning CT of a physics scene: :func:`planning_ct` of ``patient`` with the soft-tissue warp centred
+    70 mm anterior of the target centre ``c_ct`` and none at the target."""
+    return planning_ct(patient, spacing_factor=spacing_factor, noise_hu=noise_hu, warp_mm=warp_mm,
+                       warp_centre_ct=c_ct + np.array([0.0, 70.0, 0.0]), keep_centre_ct=c_ct, seed=planning_seed)
+
+
+def physics_planning_ct(scene_key: tuple):
+    """(planning CT Volume, target points p_ct) of the scene ``scene_key`` (the arguments of
+    :func:`_physics_scene`, as :func:`physics_registration_case` builds them): the volume registration gets, for
+    a peer registration on the same cases (benchmarks/peer_physics.py)."""
+    scene, phantom_seed, phantom_spacing_mm, _, _, spacing_factor, noise_hu, warp_mm, planning_seed = scene_key
+    patient, pts = _target_scene(scene, phantom_seed, phantom_spacing_mm)
+    return _scene_planning_ct(patient, pts.mean(axis=0), spacing_factor, noise_hu, warp_mm, planning_seed), pts
+
+
+def scene_key(*, scene: str = "phantom", phantom_seed: int = 0, phantom_spacing_mm: float = 1.0, size_px: int = 256,
+              pixel_spacing_mm: float = 1.2, spacing_factor: float = PLANNING_SPACING_FACTOR,
+              noise_hu: float = PLANNING_NOISE_HU, warp_mm: float = 0.0, planning_seed: int = 0, **_) -> tuple:
+    """The cache key of :func:`_physics_scene` for :func:`physics_registration_case`'s scene arguments (others
+    ignored)."""
+    return (str(scene), int(phantom_seed), float(phantom_spacing_mm), int(size_px), float(pixel_spacing_mm),
+            float(spacing_factor), float(noise_hu), float(warp_mm), int(planning_seed))
+
+
+PHYSICS_TRUTH = from_rotvec([0.02, -0.03, 0.05], [10.0, 5.0, 300.0])
+"""The physics scenes' true tracker_from_ct (4, 4): the CT rotated a few degrees and 300 mm up the beam axis."""
+
+
 @functools.lru_cache(maxsize=2)
 def _physics_scene(scene: str, phantom_seed: int, phantom_spacing_mm: float, size_px: int, pixel_spacing_mm: float,
                    spacing_factor: float, noise_hu: float, warp_mm: float, planning_seed: int):
@@ -159,12 +190,12 @@ def _physics_scene(scene: str, phantom_seed: int, phantom_spacing_mm: float, siz
     polychromatic exposure, scatter, detector and noise), and the planning CT (:func:`planning_ct`) prepared for
     registration. Returns (prepared planning volume, target points p_ct, truth, projectors, mass images per view,
     materials, roi box (2, 3) mm, planning grid description)."""
-    from carmnav.geometry import apply, from_rotvec
+    from carmnav.geometry import apply
     from carmnav.registration import carm_view, prepared_volume
     from carmnav.xray import decompose, mass_line_integrals
 
     patient, pts = _target_scene(scene, phantom_seed, phantom_spacing_mm)
-    truth = from_rotvec([0.02, -0.03, 0.05], [10.0, 5.0, 300.0])
+    truth = PHYSICS_TRUTH
     c_ct = pts.mean(axis=0)
     c_tr = apply(truth, c_ct)
     projectors = [carm_view(c_tr, lao_deg=a, size_px=(size_px, size_px),
@@ -172,8 +203,7 @@ def _physics_scene(scene: str, phantom_seed: int, phantom_spacing_mm: float, siz
     mats = decompose(patient)
     mass = [mass_line_integrals(mats, truth, p, method="exact") for p in projectors]
     materials = {n: mats.material(n) for n in mats.names}
-    plan = planning_ct(patient, spacing_factor=spacing_factor, noise_hu=noise_hu, warp_mm=warp_mm,
-                       warp_centre_ct=c_ct + np.array([0.0, 70.0, 0.0]), keep_centre_ct=c_ct, seed=planning_seed)
+    plan = _scene_planning_ct(patient, c_ct, spacing_factor, noise_hu, warp_mm, planning_seed)
     dv = prepared_volume(plan)
     box = np.array([pts.min(axis=0), pts.max(axis=0)])
     grid = {"patient_shape": list(patient.shape), "patient_spacing_mm": patient.spacing.tolist(),
@@ -229,8 +259,9 @@ def physics_registration_case(*, offset: list, noise_seed: int, views: int = 1, 
         from carmnav.errors import InputError
 
         raise InputError(f"views must be 1 or 2, got {views}")
-    key = (str(scene), int(phantom_seed), float(phantom_spacing_mm), int(size_px), float(pixel_spacing_mm),
-           float(spacing_factor), float(noise_hu), float(warp_mm), int(planning_seed))
+    key = scene_key(scene=scene, phantom_seed=phantom_seed, phantom_spacing_mm=phantom_spacing_mm, size_px=size_px,
+                    pixel_spacing_mm=pixel_spacing_mm, spacing_factor=spacing_factor, noise_hu=noise_hu,
+                    warp_mm=warp_mm, planning_seed=planning_seed)
     dv, pts, truth, _, _, _, box, _ = _physics_scene(*key)
     init = perturb(truth, np.asarray(offset, dtype=float), apply(truth, pts.mean(axis=0)))
     xr = physics_xrays(key, views, noise_seed)

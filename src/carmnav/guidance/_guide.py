@@ -10,6 +10,10 @@ Retargeting: once the base joints are inside their tolerance, the arm targets ar
 from the *measured* base to the planned source pose (the base is never placed exactly; without this its residual
 error, up to the base tolerance plus the yaw error times the arm's reach, would land in the final pose). The
 recomputation is latched and repeated only when the measured base moves by more than the retarget hysteresis.
+
+Fine alignment (optional, ``fine=``): after the coarse alignment, the pose shown is the mean of still frames (the
+newest frame's timestamp and index; only frames captured after the operator's last move), judged against finer
+tolerances per direction of the pose error (:mod:`carmnav.guidance._fine`); status "hold" while it fills.
 """
 
 from __future__ import annotations
@@ -60,8 +64,10 @@ class JointMove:
     tolerance: float
     within: bool
 
-    def text(self) -> str:
-        return f"{self.joint} {self.remaining:+.1f} {self.unit}"
+    def text(self, fine: bool = False) -> str:
+        """"joint +remaining unit" (fine: 2 decimals for mm, 3 for deg)."""
+        d = (3 if self.unit == "deg" else 2) if fine else 1
+        return f"{self.joint} {self.remaining:+.{d}f} {self.unit}"
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,11 @@ class GuidanceState:
     source_error_mm, beam_error_deg : measured source pose against the plan (None when stopped).
     update_s : how long the update took (s).
     tracker_from_source : (4, 4) the measured source pose shown (None when stopped).
+    phase : "coarse" or "fine" (the fine-alignment phase of :class:`carmnav.guidance.FineAlignment`: the pose shown
+        is the mean of ``frames_averaged`` still frames, its timestamp and index the newest one's; status "hold"
+        while the average fills: stand still, no next move, the newest frame's own reading shown).
+    fine_met : on a fine "done", whether the fine tolerances were met (False: the fine phase ran out of time),
+        else None.
     """
 
     status: str
@@ -94,6 +105,9 @@ class GuidanceState:
     beam_error_deg: float | None
     update_s: float = 0.0
     tracker_from_source: np.ndarray | None = None
+    phase: str = "coarse"
+    frames_averaged: int = 1
+    fine_met: bool | None = None
 
     @property
     def shows_pose(self) -> bool:
@@ -108,10 +122,12 @@ class Guide:
     order : joint indices in the order to move them (default :data:`BASE_FIRST_ORDER`).
     bodies : the C-arm's marker layout (:class:`carmnav.tracking.CarmBodies`, default the simulated one).
     retarget : recompute the arm targets from the measured base once the base is in tolerance (module docstring).
+    fine : :class:`carmnav.guidance.FineAlignment` or None: after the coarse alignment is done, a fine phase on
+        the averaged reading with finer tolerances (:mod:`carmnav.guidance._fine`); None: done after the coarse one.
     """
 
     def __init__(self, target: GuidanceTarget, device, tolerances: Tolerances | None = None, max_age_s: float = 0.2,
-                 order=BASE_FIRST_ORDER, bodies=None, retarget: bool = True):
+                 order=BASE_FIRST_ORDER, bodies=None, retarget: bool = True, fine=None):
         from carmnav.guidance._target import GuidanceError
         from carmnav.kinematics import JOINT_KEYS
 
@@ -139,6 +155,43 @@ class Guide:
         self._latched_base: np.ndarray | None = None
         self._last_q: np.ndarray | None = None
         self._last_shown_t = -np.inf
+        self.fine = fine
+        self.phase = "coarse"
+        self._window: list = []
+        self._moved_t = -np.inf
+        self._fine_tol: np.ndarray | None = None
+        self._fine_start_t = -np.inf
+
+    def moved(self, now_s: float) -> None:
+        """The operator ended a move and let go at ``now_s`` (s): the fine phase's average restarts with frames
+        captured from then on."""
+        self._window = []
+        self._moved_t = float(now_s)
+
+    def _collect(self, frame) -> None:
+        """Add the newest frame to the still window (once per frame index), restarting it on motion."""
+        if frame.timestamp_s < self._moved_t - 1e-9 or any(f.index == frame.index for f in self._window):
+            return
+        w = [f for f in self._window if f.timestamp_s >= frame.timestamp_s - self.fine.max_span_s]
+        if w and frame.markers:
+            keys = set(frame.markers)
+            for k in keys:
+                ps = [f.markers[k] for f in w if k in f.markers]
+                if ps and np.linalg.norm(np.asarray(frame.markers[k]) - np.mean(ps, axis=0)) > self.fine.gate_mm:
+                    w = []  # the C-arm moved: only this frame is still
+                    break
+        w.append(frame)
+        self._window = w[-int(self.fine.frames):]
+
+    def _retarget_from(self, q) -> None:
+        """Fine phase: the arm targets by fixed-base IK from this (averaged) base reading, every time."""
+        from carmnav.kinematics import ik_beam
+
+        cur = np.clip(np.concatenate([q[:3], self.target_q[3:]]), self.device.lower, self.device.upper)
+        r = ik_beam(self.device, self._p_base, self._b_base, base="fixed", current=cur)
+        self._latched_base = q[:3].copy()
+        if r.reachable:
+            self.target_q = np.concatenate([self.target.q[:3], r.q[3:]])
 
     def _stopped(self, now_s, message, t0) -> GuidanceState:
         return GuidanceState("stopped", message, now_s, None, None, None, None, self.target_q.copy(), (), None, None,
@@ -168,7 +221,6 @@ class Guide:
     def update(self, frame, now_s: float) -> GuidanceState:
         """One guidance update from the newest tracker frame (:class:`carmnav.tracking.TrackerFrame` or None) at
         time ``now_s`` (s, the frame's clock)."""
-        from carmnav.kinematics import IS_ANGLE, JOINT_UNITS
         from carmnav.tracking import read_carm
 
         t0 = time.perf_counter()
@@ -193,21 +245,28 @@ class Guide:
         q = reading.q
         self._last_q = q.copy()
         self._last_shown_t = frame.timestamp_s
+        ts = self.target.tracker_from_source
+        if self.phase == "fine" and not np.all(np.abs(q[:3] - self.target.q[:3]) <= self.tol[:3]):
+            self.phase, self._window, self._latched_base = "coarse", [], None  # the cart moved: start again
+        if self.phase == "fine":
+            return self._fine_update(frame, reading, now_s, age, t0)
         self._maybe_retarget(q)
         rem = self.target_q - q
-        user = np.where(IS_ANGLE, np.degrees(rem), rem)
-        tol_user = np.where(IS_ANGLE, np.degrees(self.tol), self.tol)
-        within = np.abs(rem) <= self.tol
-        moves = tuple(JointMove(self._keys[i], float(user[i]), JOINT_UNITS[i], float(tol_user[i]), bool(within[i]))
-                      for i in self.order)
-        nxt = next((m for m in moves if not m.within), None)
-        ts = self.target.tracker_from_source
+        moves, nxt = self._moves(rem, self.tol)
         ms = reading.tracker_from_source
         e_mm = float(np.linalg.norm(ms[:3, 3] - ts[:3, 3]))
         e_deg = float(np.degrees(np.arccos(np.clip(ms[:3, 2] @ ts[:3, 2], -1.0, 1.0))))
         pose_ok = e_mm <= self.tolerances.source_mm and e_deg <= self.tolerances.beam_deg
         if nxt is not None:
             status, msg = "move", f"move {nxt.text()}"
+        elif pose_ok and self.fine is not None:
+            from carmnav.guidance._fine import fine_joint_tolerances
+
+            self.phase, self._window, self._moved_t = "fine", [], frame.timestamp_s
+            self._fine_start_t = frame.timestamp_s
+            self._fine_tol = fine_joint_tolerances(self.device, np.concatenate([q[:3], self.target_q[3:]]),
+                                                   self.fine, self.tol[:3])
+            return self._fine_update(frame, reading, now_s, age, t0)
         elif pose_ok:
             status, msg = "done", f"DONE: source within {e_mm:.1f} mm and {e_deg:.2f} deg of the plan"
         else:
@@ -215,3 +274,59 @@ class Guide:
                                     f"{e_deg:.2f} deg off the plan: check the calibration and the device profile")
         return GuidanceState(status, msg, now_s, frame.timestamp_s, age, frame.index, q.copy(), self.target_q.copy(),
                              moves, nxt, e_mm, e_deg, time.perf_counter() - t0, ms.copy())
+
+    def _moves(self, rem, tol):
+        from carmnav.kinematics import IS_ANGLE, JOINT_UNITS
+
+        user = np.where(IS_ANGLE, np.degrees(rem), rem)
+        tol_user = np.where(IS_ANGLE, np.degrees(tol), tol)
+        within = np.abs(rem) <= tol
+        moves = tuple(JointMove(self._keys[i], float(user[i]), JOINT_UNITS[i], float(tol_user[i]), bool(within[i]))
+                      for i in self.order)
+        return moves, next((m for m in moves if not m.within), None)
+
+    def _fine_update(self, frame, reading, now_s, age, t0) -> GuidanceState:
+        """The fine phase: the reading averaged over the still window, the fine tolerances (module docstring of
+        :mod:`carmnav.guidance._fine`)."""
+        from carmnav.guidance._fine import average_frames, pose_components
+        from carmnav.tracking import read_carm
+
+        fine = self.fine
+        self._collect(frame)
+        k = len(self._window)
+        full = k >= int(fine.frames)
+        avg, n = reading, 1  # while the average fills, the newest frame's reading is shown
+        if full and k > 1:
+            avg = read_carm(average_frames(self._window), self.device, self.target.tracker_from_base, self.bodies,
+                            reading.q)
+            n = k
+            if not avg.complete:
+                avg, n, full = reading, 1, False
+        q, ms = avg.q, avg.tracker_from_source
+        if full:
+            self._retarget_from(q)
+        rem = self.target_q - q
+        moves, nxt = self._moves(rem, self._fine_tol)
+        d6 = pose_components(ms, self.target.tracker_from_source)
+        e_mm = float(np.linalg.norm(d6[:3]))
+        e_deg = float(np.degrees(np.hypot(d6[3], d6[4])))
+        met = fine.met(d6)
+        w = np.degrees(d6[3:])
+        errs = (f"focal spot {d6[0]:+.2f} / {d6[1]:+.2f} / {d6[2]:+.2f} mm (x / y / beam), tilt {w[0]:+.3f} / "
+                f"{w[1]:+.3f} deg, roll {w[2]:+.2f} deg")
+        fine_met = None
+        if not full:
+            status, nxt = "hold", None
+            msg = f"HOLD STILL: fine alignment, averaging {k} of {int(fine.frames)} frames"
+        elif (nxt is not None or not met) and frame.timestamp_s - self._fine_start_t > fine.max_s:
+            status, nxt, fine_met = "done", None, False
+            msg = f"DONE (fine alignment stopped after {fine.max_s:.0f} s, tolerances not met): {errs}"
+        elif nxt is not None or not met:
+            # sub-millimetre moves: the worst arm joint first (remaining over its tolerance), not the path order
+            arm = [m for m in moves if self._keys.index(m.joint) >= 3]
+            nxt = max(arm, key=lambda m: abs(m.remaining) / max(m.tolerance, 1e-12))
+            status, msg = "move", f"fine: move {nxt.text(fine=True)}"
+        else:
+            status, fine_met, msg = "done", True, f"DONE (fine, {n} frames averaged): {errs}"
+        return GuidanceState(status, msg, now_s, frame.timestamp_s, age, frame.index, q.copy(), self.target_q.copy(),
+                             moves, nxt, e_mm, e_deg, time.perf_counter() - t0, ms.copy(), "fine", n, fine_met)

@@ -10,6 +10,9 @@
   and 3: tracker -> guidance -> simulated operator, joint order by :func:`carmnav.motion.plan_order`),
   :func:`check_executed_path` (an independent, finer swept collision check of the TRUE trajectory).
 - :func:`acceptance_threshold`: the CC an image must reach, from exposures on the pose tolerance's boundary.
+- :func:`cc_sensitivity` / :func:`fine_from_sensitivity`: what a pose error costs in CC at the plan, and the
+  fine-alignment tolerances of guidance derived from it; :func:`error_chain` / :func:`summarise_budget`: a guided
+  run's error budget (registration, IK model, accepted residual, tracker noise, motion after the reading).
 - :func:`run_experiment`: the three settings N times each on :func:`carmnav.evaluation.run_cases`, statistics.
 
 Lengths mm, angles rad, everything in the tracker frame. docs/experiment.md.
@@ -24,6 +27,7 @@ from carmnav.sim._acceptance import (
     acceptance_threshold,
     boundary_poses,
 )
+from carmnav.sim._budget import TERMS, error_chain, pose_delta, summarise_budget
 from carmnav.sim._errors import EXPOSURE_TIME_S, JOINT_SPEEDS, roll_error_deg, source_errors
 from carmnav.sim._experiment import GOAL_MEAN_CC, GOAL_ONE_EXPOSURE, run_experiment, summarise
 from carmnav.sim._guided import GUIDED_MAX_EXPOSURES, TRACKER_SETTINGS, fixed_base_reachable, guided_positioning
@@ -37,6 +41,7 @@ from carmnav.sim._path_check import (
     one_joint_moves,
 )
 from carmnav.sim._room import DETECTOR_FACTOR, SimRoom, make_room, remember_room, room_from_spec, room_spec
+from carmnav.sim._sensitivity import cc_sensitivity, fine_from_sensitivity
 from carmnav.sim._starts import anywhere_start, near_start
 
 __all__ = [
@@ -57,10 +62,14 @@ __all__ = [
     "TRACKER_SETTINGS",
     "PathVerdict",
     "SimRoom",
+    "TERMS",
     "acceptance_threshold",
     "anywhere_start",
     "boundary_poses",
+    "cc_sensitivity",
     "check_executed_path",
+    "error_chain",
+    "fine_from_sensitivity",
     "fixed_base_reachable",
     "floating_image",
     "guided_positioning",
@@ -71,6 +80,7 @@ __all__ = [
     "manual_sigmas",
     "near_start",
     "one_joint_moves",
+    "pose_delta",
     "remember_room",
     "roll_error_deg",
     "room_from_spec",
@@ -78,6 +88,7 @@ __all__ = [
     "run_experiment",
     "source_errors",
     "summarise",
+    "summarise_budget",
     "take_xray",
     "xray_at_source",
 ]

@@ -20,6 +20,8 @@ GOAL_ONE_EXPOSURE = 0.95
 
 
 def _stats(runs: list[dict]) -> dict:
+    from carmnav.sim._budget import summarise_budget
+
     done = [r for r in runs if r.get("cc") is not None]
     cc = np.array([r["cc"] for r in done], dtype=float)
     ex = np.array([r["exposures"] for r in done], dtype=float)
@@ -44,6 +46,11 @@ def _stats(runs: list[dict]) -> dict:
         "min_clearance_mm": float(min(p["min_clearance_mm"] for p in paths)) if paths else None,
         "simulated_s_mean": float(np.mean([r["simulated_s"] for r in done])) if done else None,
         "moves_mean": float(np.mean([r["moves"] for r in done])) if done else None,
+        "cc_vs_plan_mean": (float(np.mean([r["cc_vs_plan"] for r in done])) if done and all(
+            r.get("cc_vs_plan") is not None for r in done) else None),
+        "fine_met_fraction": (float(np.mean([bool(r.get("fine_met")) for r in done]))
+                              if done and any("fine_met" in r for r in done) else None),
+        "budget": summarise_budget([r["budget"] for r in done if r.get("budget")]) or None,
     }
 
 
@@ -89,7 +96,8 @@ def summarise(records: dict[str, dict]) -> dict:
 
 def run_experiment(room_spec: dict, plan: dict, tracker_from_ct_registered, folder, *, n: int = 5, seed: int = 0,
                    workers: int = 1, processes: bool = False, scheduler: str = "local", progress: bool = False,
-                   room=None, sections: dict | None = None, calibration_shots: int | None = None) -> dict:
+                   room=None, sections: dict | None = None, calibration_shots: int | None = None,
+                   fine: bool = True, settings=(1, 2, 3)) -> dict:
     """Run the experiment; results under ``folder`` (the harness's ``cases/`` and ``results.jsonl``).
 
     room_spec : :func:`carmnav.sim.room_spec` (the TRUE room); plan : :func:`carmnav.planning.read_plan`'s dict
@@ -97,10 +105,14 @@ def run_experiment(room_spec: dict, plan: dict, tracker_from_ct_registered, fold
     seed : the first run seed; workers, processes, scheduler : :func:`carmnav.evaluation.run_cases`;
     room : an already built :class:`carmnav.sim.SimRoom` of the spec, kept for cases run in this process;
     sections : the earlier sections' numbers ({"appearance": {...}, "registration": {...}, "plan": {...}}),
-    returned as given; calibration_shots : exposures of the threshold calibration.
+    returned as given; calibration_shots : exposures of the threshold calibration;
+    fine : guidance ends with the fine-alignment phase whose tolerances come from the CC sensitivity measured in
+    this room (:func:`carmnav.sim.cc_sensitivity`, :func:`carmnav.sim.fine_from_sensitivity`, calibration seeds);
+    False: guidance stops at its coarse tolerances (the behaviour before the fine phase); settings : which of the
+    three settings to run.
 
-    Returns {"sections": ..., "acceptance": {...}, "cases": {case_id: result}, "failed": {case_id: error},
-    "summary": :func:`summarise`, "time_s"}.
+    Returns {"sections": ..., "acceptance": {...}, "sensitivity": {...} | None, "fine": {...} | None,
+    "cases": {case_id: result}, "failed": {case_id: error}, "summary": :func:`summarise`, "time_s"}.
     """
     import time
 
@@ -120,11 +132,19 @@ def run_experiment(room_spec: dict, plan: dict, tracker_from_ct_registered, fold
     acc = acceptance_threshold(r, p["tracker_from_source"], floating,
                                n=CALIBRATION_SHOTS if calibration_shots is None else int(calibration_shots))
     ceiling = image_cc(xray_at_source(r, p["tracker_from_source"], seed=acc["seed"] - 1), floating)
-    cases = positioning_cases(n, room_spec, p, t_reg, acc["threshold"], seed=seed)
+    sens = fine_k = None
+    if fine:
+        from carmnav.sim._guided import TRACKER_SETTINGS
+        from carmnav.sim._sensitivity import cc_sensitivity, fine_from_sensitivity
+
+        sens = cc_sensitivity(r, p["tracker_from_source"], floating)
+        fine_k = fine_from_sensitivity(sens, GOAL_MEAN_CC, noise_mm=TRACKER_SETTINGS["noise_mm"])
+    cases = positioning_cases(n, room_spec, p, t_reg, acc["threshold"], seed=seed, fine=fine_k, settings=settings)
     batch = run_cases(positioning_case, cases, folder, scheduler=scheduler, workers=workers, processes=processes,
                       progress=progress)
     results = batch.results()
     failed = {rec.case_id: rec.error for rec in batch.failed}
-    return {"sections": sections or {}, "acceptance": {**acc, "cc_at_plan": ceiling},
+    return {"sections": sections or {}, "acceptance": {**acc, "cc_at_plan": ceiling}, "sensitivity": sens,
+            "fine": fine_k,
             "detector_px": list(r.projector(np.eye(4)).size_px), "cases": results, "failed": failed,
             "summary": summarise(results), "time_s": time.perf_counter() - t0}

@@ -10,9 +10,17 @@ Both run the closed loop (:class:`carmnav.tracking.SimulatedTracker` with noise,
 :func:`carmnav.motion.plan_order` (collision-free along the path at its margin), then take the X-ray at the TRUE
 reached configuration. An image below the acceptance threshold is one more exposure: guidance goes on with its
 tolerances halved (the surgeon asks for a finer alignment), up to ``max_exposures``.
+
+With ``fine`` (what :func:`carmnav.sim.run_experiment` passes, derived from the room's CC sensitivity) guidance
+ends with its fine-alignment phase (:class:`carmnav.guidance.FineAlignment`), and the floating image is rendered
+at the reference re-planned at the TRACKED base (setting 2: from the first reading; setting 3: from the base as read
+when guidance ends): the planned focal spot and beam, the roll the five arm joints give. Each run records its error
+budget (:func:`carmnav.sim.error_chain`).
 """
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 
@@ -51,7 +59,10 @@ def _fixed_target(room, plan, tracker, q_start):
     if not r.reachable:
         return None, t
     q = np.concatenate([q_base, r.q[3:]])
-    return GuidanceTarget(q, "fixed", room.tracker_from_base, t_plan, dev.name, True), t
+    # the reference re-planned at the tracked base: the planned focal spot and beam (so the beam still passes
+    # through the ROI centre in the planned direction) with the roll the five arm joints give from there
+    t_ref = room.tracker_from_source(q)
+    return GuidanceTarget(q, "fixed", room.tracker_from_base, t_ref, dev.name, True), t
 
 
 def fixed_base_reachable(room, plan: dict, q_start) -> bool:
@@ -76,7 +87,7 @@ def _subsampled(times, path, every_s: float = 0.5) -> dict:
 
 def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc: float, *, seed: int = 0,
                        max_exposures: int = GUIDED_MAX_EXPOSURES, steps: int = 4000,
-                       tracker_from_ct_registered=None) -> dict:
+                       tracker_from_ct_registered=None, fine: dict | None = None, replan: bool | None = None) -> dict:
     """One guided positioning run from the true start joints q_start (8,) (mm, rad; base frame 0 at
     ``room.tracker_from_base``, which must be the plan's).
 
@@ -86,12 +97,29 @@ def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc
         with the floating image at the pose ITS targets reach (forward kinematics of the fixed-base IK from the
         tracked base): five arm joints meet the beam but not the plan's image roll, and the system knows the roll
         it will get, so that is the image it promises. Without it (or for "mobile"), ``floating`` is used.
+    fine : None (guidance ends after its coarse tolerances) or the keyword arguments of
+        :class:`carmnav.guidance.FineAlignment` (e.g. :func:`carmnav.sim.fine_from_sensitivity`'s): a final
+        fine-alignment phase on the averaged reading.
+    replan : (default: when ``fine`` is given) with ``tracker_from_ct_registered``, a "mobile" run too compares
+        its X-ray with the floating image re-planned at its TRACKED base: the plan's focal spot and beam, the roll
+        the five arm joints give from the base as read when guidance ended (a cart is never placed to a tenth of
+        a degree, and its heading error becomes image roll). ``cc_vs_plan`` is the CC with the plan's image.
     Returns a JSON-able dict: status ("ok", "unreachable", "blocked": no collision-free order), reached
-    (guidance said done), cc (of the last image), ccs, exposures, accepted, true source errors, the independent
-    path verdict, simulated time (s), moves, and the joint order.
+    (guidance said done), cc (of the last image), ccs, exposures, accepted, true source errors (against the plan;
+    ``*_ref`` against the reference the floating image is rendered from), the error budget of the last guidance
+    pass (:func:`carmnav.sim.error_chain`), the independent path verdict, simulated time (s), moves, and the joint
+    order.
     """
-    from carmnav.guidance import Guide, SimulatedOperator, Tolerances, simulate_guidance, target_from_plan
+    from carmnav.guidance import (
+        FineAlignment,
+        Guide,
+        SimulatedOperator,
+        Tolerances,
+        simulate_guidance,
+        target_from_plan,
+    )
     from carmnav.motion import plan_order
+    from carmnav.sim._budget import error_chain
     from carmnav.sim._errors import EXPOSURE_TIME_S, roll_error_deg, source_errors
     from carmnav.sim._imaging import image_cc, take_xray
     from carmnav.sim._path_check import check_executed_path
@@ -115,11 +143,16 @@ def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc
             return out
     else:
         target, t_read = target_from_plan(plan, "mobile", dev), 0.0
+    t_ref = np.asarray(plan["tracker_from_source"], dtype=float)
+    plan_floating = floating
+    replan = fine is not None if replan is None else bool(replan)
     if base == "fixed" and tracker_from_ct_registered is not None:
         from carmnav.sim._imaging import floating_image
 
-        floating = floating_image(room, tracker_from_ct_registered, room.tracker_from_source(target.q))
+        t_ref = target.tracker_from_source
+        floating = floating_image(room, tracker_from_ct_registered, t_ref)
         out["floating_at"] = "fixed-base target"
+        out["reference_roll_deg"] = roll_error_deg(t_ref, plan["tracker_from_source"])
     env = room.environment()
     order_plan = plan_order(dev, q0, target.q, env)
     if order_plan.order is None:
@@ -128,9 +161,13 @@ def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc
     out["order"] = list(order_plan.order)
     operator = SimulatedOperator(dev, seed=seed + 1)
     tol = Tolerances()
+    fine_k = None if fine is None else {k: v for k, v in fine.items() if k in FineAlignment.__dataclass_fields__}
     path, times, now, moves = [q0], [0.0], t_read, 0
     while out["exposures"] < max_exposures:
-        guide = Guide(target, dev, tol, max_age_s=0.2, order=order_plan.order)
+        guide = Guide(target, dev, tol, max_age_s=0.2, order=order_plan.order,
+                      fine=None if fine_k is None else FineAlignment(**fine_k))
+        if fine_k is not None:
+            out.setdefault("fine_passes", []).append(json.loads(json.dumps(fine_k)))
         run = simulate_guidance(guide, tracker, operator, steps=steps, t0_s=now)
         dt = 1.0 / tracker.rate_hz
         times += [now + (i + 1) * dt for i in range(len(run.q_true))]
@@ -139,8 +176,24 @@ def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc
         moves = operator.moves_made
         out["reached"] = bool(run.done)
         q_true = tracker.true_joints(now)
+        shown = [st for st in run.states if st.shows_pose]
+        if shown and base == "mobile" and replan and tracker_from_ct_registered is not None:
+            from carmnav.sim._imaging import floating_image
+
+            st = shown[-1]  # guidance's goal from the base as read: the pose the system knows it will reach
+            t_ref = room.tracker_from_source(np.concatenate([st.q[:3], st.target_q[3:]]))
+            floating = floating_image(room, tracker_from_ct_registered, t_ref)
+            out["floating_at"] = "mobile goal at the tracked base"
+            out["reference_roll_deg"] = roll_error_deg(t_ref, plan["tracker_from_source"])
+        if shown:
+            out["budget"] = error_chain(room, t_ref, tracker_from_ct_registered, shown[-1],
+                                        tracker.true_joints(shown[-1].timestamp_s), q_true)
+            out["fine_phase"] = shown[-1].phase == "fine"
+            if fine_k is not None:
+                out["fine_met"] = bool(shown[-1].fine_met)
         img = take_xray(room, q_true, seed=seed + 100 + out["exposures"])
         cc = image_cc(img, floating)
+        out.setdefault("ccs_vs_plan", []).append(image_cc(img, plan_floating))
         out["exposures"] += 1
         out["ccs"].append(cc)
         now += EXPOSURE_TIME_S
@@ -148,6 +201,12 @@ def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc
             out["accepted"] = True
             break
         tol = Tolerances(**{k: v / 2 for k, v in vars(tol).items()})
+        if fine_k is not None:  # a finer fine phase too: half the tolerances, four times the frames
+            fine_k = {**fine_k, "shift_mm": [v / 2 for v in fine_k["shift_mm"]],
+                      "tilt_deg": [v / 2 for v in fine_k["tilt_deg"]],
+                      "frames": min(4 * int(fine_k.get("frames", 30)), 300)}
+            if fine_k.get("roll_deg") is not None:
+                fine_k["roll_deg"] = fine_k["roll_deg"] / 2
         q_now = tracker.true_joints(now)
         order_plan = plan_order(dev, q_now, target.q, env)
         if order_plan.order is None:
@@ -156,8 +215,10 @@ def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc
     q_true = tracker.true_joints(now)
     t_true = room.tracker_from_source(q_true)
     e_mm, e_deg = source_errors(t_true, plan["tracker_from_source"])
-    out.update(cc=out["ccs"][-1], source_error_mm=e_mm, beam_error_deg=e_deg,
-               roll_error_deg=roll_error_deg(t_true, plan["tracker_from_source"]), simulated_s=float(now),
+    r_mm, r_deg = source_errors(t_true, t_ref)
+    out.update(cc=out["ccs"][-1], cc_vs_plan=out["ccs_vs_plan"][-1], source_error_mm=e_mm, beam_error_deg=e_deg,
+               roll_error_deg=roll_error_deg(t_true, plan["tracker_from_source"]), source_error_ref_mm=r_mm,
+               beam_error_ref_deg=r_deg, roll_error_ref_deg=roll_error_deg(t_true, t_ref), simulated_s=float(now),
                moves=moves,
                q_final=q_true.tolist(), path=check_executed_path(room, np.array(path)).to_dict(),
                trajectory=_subsampled(times, path))
