@@ -32,6 +32,17 @@ def test_quick_experiment_writes_results(tmp_path):
     assert "per setting:" in r.stdout and "results:" in r.stdout
 
 
+def test_no_fine_ends_guidance_at_the_coarse_tolerances(tmp_path):
+    out = tmp_path / "exp"
+    r = CliRunner().invoke(_app(), ["experiment", "--out", str(out), "--n", "1", "--threads", "--quick",
+                                    "--no-registration", "--no-fine"])
+    assert r.exit_code == 0, r.output
+    data = json.loads((out / "experiment.json").read_text())
+    assert data["fine"] is None and data["sensitivity"] is None
+    guided = [c for c in data["cases"].values() if c["setting"] in (2, 3)]  # 2, 3: the guided settings
+    assert len(guided) == 2 and all(c["fine_phase"] is False and "fine_met" not in c for c in guided)
+
+
 @pytest.mark.parametrize("args, msg", [(["--n", "0"], "--n"), (["--workers", "0"], "--workers"),
                                        (["--seed", "-1"], "--seed")])
 def test_bad_options(tmp_path, args, msg):

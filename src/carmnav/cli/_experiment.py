@@ -22,6 +22,9 @@ def register(app: typer.Typer) -> None:
         quick: bool = typer.Option(False, help="Coarser phantom and a 64-pixel detector (for a quick look)."),
         registration: bool = typer.Option(True, "--registration/--no-registration",
                                           help="Register the CT first (else the floating image uses the truth)."),
+        fine: bool = typer.Option(True, "--fine/--no-fine", help="Guidance ends with the fine-alignment phase "
+                                  "(tolerances from the CC sensitivity, an averaged still reading); --no-fine: "
+                                  "done after the coarse per-joint tolerances."),
     ) -> None:
         """Phantom, registration and plan as in the demo, then manual, fixed-base and 8-DoF guided positioning
         N times each on the batch harness; writes DIR/experiment.json and prints the per-setting table."""
@@ -43,7 +46,7 @@ def register(app: typer.Typer) -> None:
             st.run(ctx)
         typer.echo("section: positioning (5.3)", err=True)
         res = _stage_experiment.run(ctx, n=n, workers=workers, processes=not threads, scheduler=scheduler,
-                                    progress=True)
+                                    progress=True, fine=fine)
         write_json(out / "experiment.json", res.results)
         for name, table in res.section.tables:
             typer.echo(f"{name}:")
