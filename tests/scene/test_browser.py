@@ -1,9 +1,8 @@
 """The scene in a real browser: headless Chromium (Debian's chromium + chromium-driver, driven by selenium) loads
 the page served by viser; the 3D canvas is drawn (not blank), a joint change alters the scene and the DRR panel,
-Plan shows the ghost, a second tab sees the same state and closing it leaves the server running.
-
-the physics X-ray button shows an exposure. Timings (page ready, a joint key to the scene drawn and to the coarse
-DRR shown, timed inside the page with performance.now()) are printed, not asserted (run with -s)."""
+Plan shows the ghost, a second tab sees the same state and closing it leaves the server running, and the physics
+X-ray button shows an exposure. Timings (page ready, a joint key to the first frame drawn with the new pose and to
+the coarse DRR shown, timed inside the page by tests/scene/scene_probe.py) are printed, not asserted (run with -s)."""
 
 from __future__ import annotations
 
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scene_probe import PROBE_JS  # tests/scene/scene_probe.py: the in-page timings (also scripts/scene_latency.py)
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
@@ -118,84 +118,6 @@ def _drr_pixels(driver) -> np.ndarray | None:
     return None if data is None else np.asarray(data, float).reshape(32, 32, 4)[..., 0]
 
 
-# In-page timing (performance.now(), ms since the page's navigation started), installed before the page loads:
-# the WebGL contexts keep their drawing buffer (preserveDrawingBuffer) so the 3D view can be read back between
-# frames; page ready is the first poll (every 20 ms) that finds 8 sliders / a drawn 3D view; after __carmnavArm()
-# the next keydown starts the clock and every animation frame compares the view (96 x 64) with the one before the
-# key and watches the DRR panel's image address (then its load event).
-HOOK_JS = r"""
-(() => {
-  // measure in the page (performance.now(), ms since navigation start): keep the WebGL drawing buffer readable
-  const getContext = HTMLCanvasElement.prototype.getContext;
-  HTMLCanvasElement.prototype.getContext = function (kind, attrs) {
-    if (kind === 'webgl' || kind === 'webgl2') attrs = Object.assign({}, attrs || {}, {preserveDrawingBuffer: true});
-    return getContext.call(this, kind, attrs);
-  };
-  const W = 96, H = 64;
-  let probe = null;
-  function view() {
-    const cs = Array.from(document.querySelectorAll('canvas')).filter(c => c.width * c.height > 0);
-    return cs.sort((a, b) => b.width * b.height - a.width * a.height)[0] || null;
-  }
-  function sample() {  // the 3D view, W x H RGBA, or null
-    const c = view();
-    if (!c) return null;
-    if (!probe) { probe = document.createElement('canvas'); probe.width = W; probe.height = H; }
-    const g = probe.getContext('2d', {willReadFrequently: true});
-    g.clearRect(0, 0, W, H);
-    g.drawImage(c, 0, 0, W, H);
-    return g.getImageData(0, 0, W, H).data;
-  }
-  function drawn(px) {  // fraction of opaque pixels that are not white
-    let n = 0;
-    for (let i = 0; i < px.length; i += 4)
-      if (px[i + 3] > 128 && Math.max(255 - px[i], 255 - px[i + 1], 255 - px[i + 2]) > 30) n++;
-    return n / (W * H);
-  }
-  function changed(a, b) {
-    let n = 0;
-    for (let i = 0; i < a.length; i += 4)
-      if (Math.max(Math.abs(a[i] - b[i]), Math.abs(a[i + 1] - b[i + 1]), Math.abs(a[i + 2] - b[i + 2]),
-                   Math.abs(a[i + 3] - b[i + 3])) > 40) n++;
-    return n / (W * H);
-  }
-  function drrSrc() {
-    const img = Array.from(document.querySelectorAll('img')).find(e => e.src.startsWith('blob:'));
-    return img ? img.src : '';
-  }
-  const t = window.__carmnavTimes = {};
-  function ready() {
-    const now = performance.now();
-    if (t.controls === undefined && document.querySelectorAll('[role=slider]').length >= 8) t.controls = now;
-    if (t.drawn === undefined) { const px = sample(); if (px && drawn(px) > 0.02) t.drawn = now; }
-    if (t.controls === undefined || t.drawn === undefined) setTimeout(ready, 20);
-  }
-  setTimeout(ready, 20);
-  // arm(): the next keydown starts the clock; every animation frame after it looks at the 3D view and the DRR panel
-  window.__carmnavArm = () => {
-    const r = window.__carmnavMove = {armed: performance.now(), frames: 0};
-    const base = sample(), src0 = drrSrc();
-    document.addEventListener('keydown', () => { r.key = performance.now(); }, {capture: true, once: true});
-    function frame() {
-      const now = performance.now();
-      if (r.key !== undefined) {
-        r.frames++;
-        if (r.scene === undefined) { const px = sample(); if (px && changed(px, base) > 0.002) r.scene = now; }
-        if (r.drr === undefined && drrSrc() && drrSrc() !== src0) {
-          r.drrSrc = now;
-          r.level = document.body.innerText.includes('(coarse)') ? 'coarse' : 'full';
-          const img = Array.from(document.querySelectorAll('img')).find(e => e.src === drrSrc());
-          const done = () => { r.drr = performance.now(); };
-          if (img.complete && img.naturalWidth) done(); else img.addEventListener('load', done, {once: true});
-        }
-      }
-      if (r.scene === undefined || r.drrSrc === undefined) requestAnimationFrame(frame);
-    }
-    requestAnimationFrame(frame);
-  };
-})();
-"""
-
 _FPS_JS = """
 const done = arguments[arguments.length - 1];
 let n = 0; const t0 = performance.now();
@@ -211,7 +133,7 @@ def test_scene_joint_drr_and_plan_in_headless_chromium(browser, server):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
 
-    browser.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": HOOK_JS})
+    browser.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": PROBE_JS})
     t0 = time.perf_counter()
     browser.get(server.url)
     _wait(lambda: len(_sliders(browser)) >= 8, step_s=0.02)
@@ -236,14 +158,15 @@ def test_scene_joint_drr_and_plan_in_headless_chromium(browser, server):
     assert drr0 is not None and drr0.std() > 10  # the DRR panel shows an image, not a flat field
     q0 = server.model.q.copy()
     browser.execute_script("window.__carmnavArm()")
+    _wait(lambda: browser.execute_script("return window.__carmnavMove.ready"), timeout_s=10)  # the view sampled
     orbital.send_keys(Keys.END)
     _wait(lambda: server.pose_updates > n_pose, step_s=0.002)
     _wait(lambda: server.preview_updates["coarse"] > n_coarse, step_s=0.002)
     server_pose_ms, server_coarse_ms = 1000 * server.last_pose_s, 1000 * server.preview_s["coarse"]  # this move's
     _wait(lambda: _drr_src(browser) != src0, step_s=0.01)
     move = {}
-    _wait(lambda: {"key", "scene", "drr"} <= set(move.update(browser.execute_script("return window.__carmnavMove"))
-                                                 or move), timeout_s=30)
+    _wait(lambda: {"scene_ms", "drr_ms"} <= set(move.update(browser.execute_script(
+        "return Object.assign({}, window.__carmnavMove, {base: null})")) or move), timeout_s=30)
     _wait(lambda: abs(server.model.q[7] - server.model.device.upper[7]) < 1e-9)
     _wait(lambda: server.preview_updates["full"] >= 2)  # the full-resolution preview once the slider settles
     _wait(lambda: _changed(before, _view(browser)) > 0.002, timeout_s=20)  # the C rotated on screen
@@ -283,9 +206,13 @@ def test_scene_joint_drr_and_plan_in_headless_chromium(browser, server):
     assert "Remaining moves" in browser.find_element(By.TAG_NAME, "body").text
     print(f"\nbrowser: page ready {ready_s:.2f} s by WebDriver polling (controls shown after {gui_s:.2f} s); in the "
           f"page: controls {page['controls'] / 1000:.2f} s, 3D view drawn {page['drawn'] / 1000:.2f} s after "
-          f"navigation start; {fps:.0f} frames/s. Orbital End key (0 -> 90 deg), timed in the page: scene changed "
-          f"{move['scene'] - move['key']:.0f} ms, DRR panel's image replaced {move['drrSrc'] - move['key']:.0f} ms "
-          f"({move['level']}) and loaded {move['drr'] - move['key']:.0f} ms after the keydown; server side: pose "
-          f"update {server_pose_ms:.1f} ms, coarse DRR {server_coarse_ms:.1f} ms, physics X-ray "
+          f"navigation start; {fps:.0f} frames/s. Orbital End key (0 -> 90 deg), timed in the page, ms after the "
+          f"keydown: the first frame drawn with the new pose {move['scene_ms']:.0f} (message to the server "
+          f"{move['post_ms']:.1f}, its answer back {move['msg_ms']:.1f}, that frame started {move['render_ms']:.1f}, "
+          f"its JavaScript {move['render_js_ms']:.1f} ms, drawn and read back {move['readback_ms'][-1]:.1f} ms later, "
+          f"{move['frames_to_scene']} frame(s) drawn from the answer to it); DRR panel's image replaced "
+          f"{move['drr_src_ms']:.0f} ({move['level']}) and loaded {move['drr_ms']:.0f}; server side: pose "
+          f"update {server_pose_ms:.1f} ms, coarse DRR {server_coarse_ms:.1f} ms; load average "
+          f"{os.getloadavg()[0]:.1f}; physics X-ray "
           f"{server.xray_s:.2f} s; Plan to ghost {plan_s:.2f} s; 3D view mean {stats[0]:.0f} std {stats[1]:.0f} "
           f"drawn {100 * stats[2]:.0f} %")

@@ -48,9 +48,27 @@ def next_free_port(host: str, port: int, tries: int = 200) -> int | None:
 
 
 def _wxyz(t: np.ndarray) -> np.ndarray:
-    from viser import transforms as vtf
-
-    return vtf.SO3.from_matrix(np.asarray(t)[:3, :3]).wxyz
+    """The unit quaternion (w, x, y, z), w >= 0, of the rotation of ``t`` ((4, 4) or (3, 3)), by Shepperd's method
+    (the largest of 1 + trace and the diagonal terms as pivot: no loss of precision near any angle). About
+    0.01 ms, where viser's ``SO3.from_matrix`` takes 0.05 (``scripts/scene_latency.py --server``), on every moved
+    frame of every joint move."""
+    r = np.asarray(t, dtype=float)[:3, :3]
+    r00, r11, r22 = r[0, 0], r[1, 1], r[2, 2]
+    k = int(np.argmax((r00 + r11 + r22, r00, r11, r22)))
+    if k == 0:
+        s = 2.0 * np.sqrt(max(1.0 + r00 + r11 + r22, 0.0))
+        q = (0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s)
+    elif k == 1:
+        s = 2.0 * np.sqrt(max(1.0 + r00 - r11 - r22, 0.0))
+        q = ((r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s)
+    elif k == 2:
+        s = 2.0 * np.sqrt(max(1.0 + r11 - r00 - r22, 0.0))
+        q = ((r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s)
+    else:
+        s = 2.0 * np.sqrt(max(1.0 + r22 - r00 - r11, 0.0))
+        q = ((r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s)
+    q = np.asarray(q) / np.linalg.norm(q)
+    return -q if q[0] < 0 else q
 
 
 def _to_rgb(image: np.ndarray | None, size: int = PREVIEW_PX) -> np.ndarray:
@@ -63,6 +81,23 @@ def _to_rgb(image: np.ndarray | None, size: int = PREVIEW_PX) -> np.ndarray:
     ry, rx = max(1, size // g.shape[0]), max(1, size // g.shape[1])
     g = np.repeat(np.repeat(g, ry, axis=0), rx, axis=1)
     return np.repeat((255 * g).astype(np.uint8)[..., None], 3, axis=2)
+
+
+@contextlib.contextmanager
+def _numba_threads(n: int | None):
+    """Run the DRR kernels of this thread on at most ``n`` numba threads (None: all). ``numba.set_num_threads`` is
+    per calling thread, so other threads keep theirs."""
+    if n is None:
+        yield
+        return
+    import numba
+
+    prev = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(int(n), prev)))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(prev)
 
 
 class SceneServer:
@@ -80,15 +115,25 @@ class SceneServer:
     max_faces : a part with more triangles is sent decimated to at most this many (``carmnav.scene.decimate``,
     vertex clustering; the model keeps the full mesh for its checks); ``decimated`` lists {part: (faces before,
     after, cell mm)}.
+    see_through_side : the faces drawn of the see-through parts (skin, cone, ROI box, ghost and tracked C-arms):
+    "front" (the default: one translucent layer, the side facing the camera) or "double" (both layers: three.js
+    then draws each such part twice, back faces then front ones, which made the frame of a joint move slower to
+    draw in software WebGL; docs/scene.md, "Joint-move latency").
+    coarse_threads : numba threads of the coarse preview (default 1: at 1/16 of the detector one thread renders it
+    in about 1 ms where two took about 7, and the other core stays free for the browser drawing the move); None:
+    all. The full preview uses all.
     """
 
     def __init__(self, model, port: int = 8080, host: str = "127.0.0.1", coarse_factor: int = 16,
                  full_factor: int = 4, settle_s: float = 0.3, verbose: bool = False,
-                 environment_map: str | None = None, max_faces: int = 30000):
+                 environment_map: str | None = None, max_faces: int = 30000, see_through_side: str = "front",
+                 coarse_threads: int | None = 1):
         import viser
 
         if not 0 < int(port) < 65536:
             raise InputError(f"port must be in 1..65535, got {port}")
+        if see_through_side not in ("front", "double"):
+            raise InputError(f"see_through_side must be 'front' or 'double', got {see_through_side!r}")
         if not port_is_free(host, port):
             nxt = next_free_port(host, port)
             hint = f"; try --port {nxt}" if nxt else ""
@@ -117,6 +162,7 @@ class SceneServer:
         self.host, self.port = host, int(port)
         self.environment_map = environment_map
         self.max_faces = int(max_faces)
+        self.see_through_side, self.coarse_threads = see_through_side, coarse_threads
         self.decimated = {}
         self.url = f"http://{host}:{self.port}"
         self._build_scene()
@@ -148,8 +194,8 @@ class SceneServer:
             if cell > 0:
                 self.decimated[part.name] = (len(part.faces), len(f), cell)
             self.meshes[part.name] = sc.add_mesh_simple(
-                path, v * M_PER_MM, f, color=part.color,
-                opacity=None if part.opacity >= 1 else part.opacity, side="double" if part.opacity < 1 else "front",
+                path, v * M_PER_MM, f, color=part.color, opacity=None if part.opacity >= 1 else part.opacity,
+                side=self.see_through_side if part.opacity < 1 else "front",
                 cast_shadow=False, receive_shadow=False)  # shadows cost much in software WebGL; a room needs none
         self.point_handles = {}
         for pc in self.model.point_clouds.values():
@@ -157,7 +203,7 @@ class SceneServer:
             colors = pc.colors if pc.colors is not None else COLORS["points"]
             self.point_handles[pc.name] = sc.add_point_cloud(path, pc.points_mm * M_PER_MM, colors,
                                                              point_size=0.004, point_shape="circle")
-        sc.add_grid("/floor", width=8.0, height=8.0, cell_size=0.5, plane="xy")
+        self.floor = sc.add_grid("/floor", width=8.0, height=8.0, cell_size=0.5, plane="xy")
         self.hand_controls = []
         for i, h in enumerate(self.model.hands):
             ctl = sc.add_transform_controls(f"/hand_control/{i}", scale=0.25, disable_rotations=True,
@@ -170,14 +216,19 @@ class SceneServer:
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
 
     def _pose_frames(self) -> None:
+        """Send the frames' poses; a frame whose transform is the one last sent is skipped before any conversion
+        (viser would drop the equal values anyway, after converting them)."""
         frames = self.model.frames()
+        sent = self.__dict__.setdefault("_sent_poses", {})
         for name, handle in self.frames.items():
             t = frames.get(name)
             if t is None:
                 handle.visible = False
                 continue
-            handle.position = t[:3, 3] * M_PER_MM
-            handle.wxyz = _wxyz(t)
+            if name not in sent or not np.array_equal(sent[name], t):
+                handle.position = t[:3, 3] * M_PER_MM
+                handle.wxyz = _wxyz(t)
+                sent[name] = np.array(t, dtype=float)
             handle.visible = True
         hit = any(self.model.hands_in_beam())
         self.meshes["cone"].color = COLORS["cone_hit"] if hit else COLORS["cone_clear"]
@@ -272,21 +323,28 @@ class SceneServer:
 
     # --- events ----------------------------------------------------------------------------------------------------
     def refresh(self, preview: str | None = "coarse") -> None:
-        """Re-pose the scene from the model; then render the preview ("coarse", "full" or None)."""
+        """Re-pose the scene from the model; then render the preview ("coarse", "full" or None).
+
+        In the order the user needs them: the 3D update (the frames' poses, the cone's colour) is sent first, as one
+        websocket batch (``last_pose_s``: its time), then the panels' texts, then the preview, so neither the texts
+        nor the DRR delays the frame that shows the move."""
         with self.lock:
             t0 = time.perf_counter()
             with self.server.atomic():
                 self._pose_frames()
+            self.server.flush()
+            self.last_pose_s = time.perf_counter() - t0
+            with self.server.atomic():
                 self._texts()
             self.server.flush()
             self.pose_updates += 1
-            self.last_pose_s = time.perf_counter() - t0
             if preview:
                 self._preview(preview)
 
     def _preview(self, level: str) -> None:
         t0 = time.perf_counter()
-        img = self.model.preview(self.coarse_factor if level == "coarse" else self.full_factor)
+        with _numba_threads(self.coarse_threads if level == "coarse" else None):
+            img = self.model.preview(self.coarse_factor if level == "coarse" else self.full_factor)
         self.preview_image = img
         self.preview_handle.image = _to_rgb(img)
         self.preview_handle.label = f"DRR at the live pose ({level})"
@@ -409,7 +467,7 @@ class SceneServer:
                 part = self.model.parts["roi"]
                 self.meshes["roi"] = self.server.scene.add_mesh_simple(
                     "/ct/roi", part.vertices_mm * M_PER_MM, part.faces, color=part.color, opacity=part.opacity,
-                    side="double", cast_shadow=False, receive_shadow=False)
+                    side=self.see_through_side, cast_shadow=False, receive_shadow=False)
 
     def set_joints(self, q) -> None:
         """Set the live joints (8,), mm and rad, from code (a tracker, a test): sliders follow."""
