@@ -17,12 +17,13 @@ Parts:
   ``tests/xray/test_xray_validation.py``, so the numbers printed are the ones the tests assert.
 - ``timing``: the spine phantom at 1 mm, a PA view, ``size`` x ``size`` pixels of 1.2 mm: a monochromatic DRR
   (``render`` on a prepared volume, method fast) against the physics image (``simulate_physics`` on decomposed
-  materials: one render per material on this CT, the spectral sum, scatter, detector), both warm, medians over
-  ``repeats``, interleaved. Also the ways to get per-material mass integrals that the brief asks to compare: one
-  render per material against the multi-channel walk (which CTs over 2^25 voxels take), and prepared
-  partial-density volumes
-  (reused) against ``render(volume, mask=material mask)`` per material per call (mu instead of density, prepared
-  again on every call since a mask array is never cached).
+  materials: the mass integrals in one walk of the material-coded total density, the spectral sum, scatter,
+  detector), with and without the CT's air as a material, all warm, medians over ``repeats``, interleaved, in one
+  process (so the ratios compare like with like on a shared machine; the load average is printed before and
+  after). Also its parts: the mass integrals by that walk, by one render per material (the previous path) and by
+  the multi-channel walk (what a soft transition takes on CTs over 2^25 voxels), ``render(volume, mask=material
+  mask)`` per material per call (mu instead of density, prepared again on every call since a mask array is never
+  cached), and what follows the mass integrals (``physics_from_mass``: spectral sum, scatter, grid, detector).
 """
 
 from __future__ import annotations
@@ -104,6 +105,7 @@ def timing(size: int, repeats: int) -> None:
     from carmnav.geometry import Projector, SourcePose, transform_from_source_pose
     from carmnav.phantom import make_phantom
 
+    load0 = _load()
     ph = make_phantom(0)
     vol = ph.volume
     t = transform_from_source_pose(SourcePose(0.0, -400.0, 0.0, *np.radians([90.0, 0.0, 90.0])))
@@ -123,34 +125,40 @@ def timing(size: int, repeats: int) -> None:
     xray.simulate_physics(mats, eye, proj, model, rng=0)
     t_first = time.perf_counter() - t0
 
+    mass = xray.mass_line_integrals(mats, eye, proj)
+    per_material = {n: v for n, v in mats.volumes.items()}
     fns = {
         "monochromatic DRR (render, fast)": lambda: render(dv, eye, proj),
         "physics image (3 materials)": lambda: xray.simulate_physics(mats, eye, proj, model, rng=0),
         "physics image (no air: 2 materials)": lambda: xray.simulate_physics(mats_no_air, eye, proj, model, rng=0),
-        "mass integrals, 3 materials, one render per material (what simulate_physics does here)":
+        "mass integrals, 3 materials, one walk of the material-coded total density (what simulate_physics does)":
             lambda: xray.mass_line_integrals(mats, eye, proj),
-        "mass integrals, 3 materials, one multi-channel walk (block sums: CTs over 2^25 voxels)":
-            lambda: render_channels(mats.channels(), eye, proj),
-        "mass integrals, prepared partial densities (soft tissue, bone: 2 renders)":
-            lambda: xray.mass_line_integrals(mats_no_air, eye, proj),
+        "mass integrals, 3 materials, one render per material":
+            lambda: [render(v, eye, proj) for v in per_material.values()],
+        "mass integrals, 3 materials, the multi-channel walk (soft transitions on CTs over 2^25 voxels)":
+            lambda: render_channels(mats.channels(), eye, proj, materials=False),
         "mass integrals, render(mask=) per material (soft tissue, bone: 2 prepares + renders)":
             lambda: [render(vol, eye, proj, mask=m) for m in masks.values()],
+        "after the mass integrals: spectrum, scatter, detector (physics_from_mass)":
+            lambda: xray.physics_from_mass(mass, proj, model, rng=0),
     }
     res = _median_s(fns, repeats)
-    mass = xray.mass_line_integrals(mats, eye, proj)
-    t0 = time.perf_counter()
-    xray.physics_from_mass(mass, proj, model, rng=0)
-    t_rest = time.perf_counter() - t0
     print(f"\n## Cost, phantom {vol.shape} at 1 mm, {size}x{size} pixels, median of {repeats} (warm)\n")
     print(f"prepare (mu) {t_prep:.2f} s; decompose (3 partial densities) {t_dec:.2f} s; first physics image "
-          f"{t_first:.2f} s (spectrum, attenuation tables and kernels compiled or loaded)\n")
+          f"{t_first:.2f} s (spectrum, attenuation tables, material table; kernels compiled or loaded)\n")
     print("| what | ms | x monochromatic DRR |")
     print("| --- | --- | --- |")
     base = res["monochromatic DRR (render, fast)"]
     for k, v in res.items():
         print(f"| {k} | {1000 * v:.1f} | {v / base:.2f} |")
-    print(f"| after the mass integrals: spectrum, scatter, detector (one call) | {1000 * t_rest:.1f} | "
-          f"{t_rest / base:.2f} |")
+    print(f"\nload average before / after: {load0} / {_load()}")
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:  # pragma: no cover - not on this platform
+        return "n/a"
 
 
 def main() -> None:

@@ -51,6 +51,10 @@ __all__ = [
     "joseph_reference",
     "siddon_reference",
     "ray_directions",
+    "ray_vector",
+    "runs_start",
+    "tile_origin",
+    "tile_pixel",
 ]
 
 TILE = 8
@@ -312,6 +316,43 @@ def _column_cumulative(local, blocks, vbase, cbase, m):
     return s0 + (x - j) * (s1 - s0)
 
 
+@njit(cache=True, inline="always")
+def runs_start(sx, sy, sz, dx, dy, dz, n0, n1, n2):
+    """Where the column-run walk of a ray along axis 2 (|dz| the largest, > 0) starts; padded coordinates.
+
+    Returns (ok, m, m_end, ia, ib, ma, dma, sga, mb, dmb, sgb): ok False when the ray misses the box; the ray's
+    range [m, m_end] along axis 2; its first column (ia, ib); per other axis the axis-2 position of the next
+    column boundary (ma, mb), the axis-2 distance between boundaries (dma, dmb) and the index step (sga, sgb; 0
+    and 1e300 when the ray does not move along that axis). Shared by every "fast" walk (one and several
+    channels, material tables).
+    """
+    big = 1e300
+    t0, t1 = _clip(sx, sy, sz, dx, dy, dz, n0, n1, n2)
+    if t1 <= t0:
+        return False, 0.0, 0.0, 0, 0, big, big, 0, big, big, 0
+    pa = sz + t0 * dz
+    pb = sz + t1 * dz
+    m = min(pa, pb)
+    m_end = max(pa, pb)
+    step_a = dx / dz
+    step_b = dy / dz
+    xa = sx + (m - sz) * step_a
+    xb = sy + (m - sz) * step_b
+    ia = min(max(int(math.floor(xa + 0.5)), PAD), n0 + PAD - 1)
+    ib = min(max(int(math.floor(xb + 0.5)), PAD), n1 + PAD - 1)
+    ma, dma, sga = big, big, 0
+    mb, dmb, sgb = big, big, 0
+    if step_a > _EPS_DIR:
+        ma, dma, sga = m + (ia + 0.5 - xa) / step_a, 1.0 / step_a, 1
+    elif step_a < -_EPS_DIR:
+        ma, dma, sga = m + (ia - 0.5 - xa) / step_a, -1.0 / step_a, -1
+    if step_b > _EPS_DIR:
+        mb, dmb, sgb = m + (ib + 0.5 - xb) / step_b, 1.0 / step_b, 1
+    elif step_b < -_EPS_DIR:
+        mb, dmb, sgb = m + (ib - 0.5 - xb) / step_b, -1.0 / step_b, -1
+    return True, m, m_end, ia, ib, ma, dma, sga, mb, dmb, sgb
+
+
 @njit(cache=True)
 def _runs_ray(vol, local, blocks, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm):
     """Exact radiological path of one ray, walked along its dominant axis m in column runs.
@@ -326,30 +367,9 @@ def _runs_ray(vol, local, blocks, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm)
         return _siddon_ray(vol, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm)
     if az == 0.0:  # a zero-length ray
         return 0.0
-    t0, t1 = _clip(sx, sy, sz, dx, dy, dz, n0, n1, n2)
-    if t1 <= t0:
+    ok, m, m_end, ia, ib, ma, dma, sga, mb, dmb, sgb = runs_start(sx, sy, sz, dx, dy, dz, n0, n1, n2)
+    if not ok:
         return 0.0
-    pa = sz + t0 * dz
-    pb = sz + t1 * dz
-    m = min(pa, pb)
-    m_end = max(pa, pb)
-    step_a = dx / dz
-    step_b = dy / dz
-    xa = sx + (m - sz) * step_a
-    xb = sy + (m - sz) * step_b
-    ia = min(max(int(math.floor(xa + 0.5)), PAD), n0 + PAD - 1)
-    ib = min(max(int(math.floor(xb + 0.5)), PAD), n1 + PAD - 1)
-    big = 1e300
-    ma, dma, sga = big, big, 0
-    mb, dmb, sgb = big, big, 0
-    if step_a > _EPS_DIR:
-        ma, dma, sga = m + (ia + 0.5 - xa) / step_a, 1.0 / step_a, 1
-    elif step_a < -_EPS_DIR:
-        ma, dma, sga = m + (ia - 0.5 - xa) / step_a, -1.0 / step_a, -1
-    if step_b > _EPS_DIR:
-        mb, dmb, sgb = m + (ib + 0.5 - xb) / step_b, 1.0 / step_b, 1
-    elif step_b < -_EPS_DIR:
-        mb, dmb, sgb = m + (ib - 0.5 - xb) / step_b, -1.0 / step_b, -1
     lflat = local.ravel()
     bflat = blocks.ravel()
     st1 = vol.shape[2]
@@ -387,6 +407,31 @@ def _runs_ray(vol, local, blocks, n0, n1, n2, sx, sy, sz, dx, dy, dz, length_mm)
     return acc * length_mm / az
 
 
+@njit(cache=True, inline="always")
+def tile_origin(job, ntile, tc):
+    """Pose b and first row and column of parallel job ``job`` (``ntile`` tiles of TILE x TILE pixels a pose, ``tc``
+    tiles a row)."""
+    b = job // ntile
+    tile = job - b * ntile
+    return b, (tile // tc) * TILE, (tile - (tile // tc) * tc) * TILE
+
+
+@njit(cache=True, inline="always")
+def tile_pixel(r0, c0, p, rows_inner):
+    """Pixel (v, u) of the p-th ray of the tile at (r0, c0): consecutive rays run down the tile's columns when
+    ``rows_inner`` (the detector axis with the smaller voxel step: more cache reuse), else along its rows."""
+    if rows_inner:
+        return r0 + (p % TILE), c0 + (p // TILE)
+    return r0 + (p // TILE), c0 + (p % TILE)
+
+
+@njit(cache=True, inline="always")
+def ray_vector(b, u, v, a0, a1, a2):
+    """Source-to-pixel vector ``u a0 + v a1 + a2`` of pose b (voxel units)."""
+    return (u * a0[b, 0] + v * a1[b, 0] + a2[b, 0], u * a0[b, 1] + v * a1[b, 1] + a2[b, 1],
+            u * a0[b, 2] + v * a1[b, 2] + a2[b, 2])
+
+
 METHOD_JOSEPH = 0
 METHOD_RUNS = 1
 METHOD_SIDDON = 2
@@ -419,23 +464,12 @@ def cast_kernel(method, vol, local, blocks, cell_first, cell_last, src, a0, a1, 
     tc = (cols + TILE - 1) // TILE
     ntile = tr * tc
     for job in prange(nbatch * ntile):
-        b = job // ntile
-        tile = job - b * ntile
-        r0 = (tile // tc) * TILE
-        c0 = (tile - (tile // tc) * tc) * TILE
+        b, r0, c0 = tile_origin(job, ntile, tc)
         sx, sy, sz = src[b, 0] + PAD, src[b, 1] + PAD, src[b, 2] + PAD
         for p in range(TILE * TILE):
-            # Consecutive rays run along the detector axis with the smaller voxel step (more cache reuse).
-            if rows_inner:
-                v = r0 + (p % TILE)
-                u = c0 + (p // TILE)
-            else:
-                v = r0 + (p // TILE)
-                u = c0 + (p % TILE)
+            v, u = tile_pixel(r0, c0, p, rows_inner)
             if v < rows and u < cols:
-                dx = u * a0[b, 0] + v * a1[b, 0] + a2[b, 0]
-                dy = u * a0[b, 1] + v * a1[b, 1] + a2[b, 1]
-                dz = u * a0[b, 2] + v * a1[b, 2] + a2[b, 2]
+                dx, dy, dz = ray_vector(b, u, v, a0, a1, a2)
                 length = _ray_length_mm(u, v, geom)
                 if method == METHOD_RUNS:
                     val = _runs_ray(vol, local, blocks, n0, n1, n2, sx, sy, sz, dx, dy, dz, length)

@@ -127,8 +127,8 @@ class MaterialVolumes:
     _channels: dict = field(default_factory=dict, repr=False, compare=False)  # the ChannelVolume, made on use
 
     def channels(self):
-        """The materials as the channels of one :class:`carmnav.drr._channels.ChannelVolume` (cached), or None
-        when their grids differ."""
+        """The materials as the channels of one :class:`carmnav.drr._channels.ChannelVolume` (cached; it keeps its
+        material table or channel layouts per ray axis), or None when their grids differ."""
         if "volume" not in self._channels:
             from carmnav.drr._channels import ChannelVolume
 
@@ -240,19 +240,19 @@ def mass_line_integrals(materials: MaterialVolumes, tracker_from_ct, projector, 
                         level: int = 0) -> dict:
     """Mass per area along every ray, per material: {name: float32 (rows, cols) in g/cm^2}.
 
-    With the "fast" method at level 0, one pose and a CT whose layouts keep block sums (over 2^25 voxels), all
-    materials are cast in one walk per ray (:func:`carmnav.drr._channels.render_channels`, the same integrals up
-    to float rounding; on the chest CT about as fast as one render per material, ``benchmarks/xray_channels.py``;
-    slower on smaller CTs, whose renders use float64 sums, ``benchmarks/xray.py``); otherwise one
-    :func:`carmnav.drr.render` call per material on its prepared partial-density volume.
-    Line integral of g/cm^3 over mm, divided by 10. tracker_from_ct : (4, 4) rigid pose of the CT; projector
-    posed in the tracker.
+    With the "fast" method at level 0 and one pose, all materials are cast in one walk per ray
+    (:func:`carmnav.drr._channels.render_channels`, the same integrals up to float rounding, tested): when no voxel
+    holds two materials (hard HU thresholds, the default; label materials replace the HU ones) the walk of one
+    table of the total density with material codes, about the cost of one DRR; otherwise (a soft transition) the
+    multi-channel walk on CTs whose layouts keep block sums (over 2^25 voxels). Else one :func:`carmnav.drr.render`
+    call per material on its prepared partial-density volume. Line integral of g/cm^3 over mm, divided by 10.
+    tracker_from_ct : (4, 4) rigid pose of the CT; projector posed in the tracker.
     """
     if not isinstance(materials, MaterialVolumes):
         raise InputError(f"materials must be a MaterialVolumes from decompose(), got {type(materials).__name__}")
-    if method in ("fast", "runs") and int(level) == 0 and np.asarray(tracker_from_ct).ndim == 2 and _large(materials):
+    if method in ("fast", "runs") and int(level) == 0 and np.asarray(tracker_from_ct).ndim == 2:
         cv = materials.channels()
-        if cv is not None:
+        if cv is not None and (cv.disjoint() or _large(materials)):
             from carmnav.drr._channels import render_channels
 
             imgs = render_channels(cv, tracker_from_ct, projector)

@@ -76,7 +76,6 @@ def _gaussian_zero_padded(img: np.ndarray, sigma_px: tuple[float, float]) -> np.
     """``img`` convolved with a normalised Gaussian, zero outside the image: FFT on a grid padded by 4 sigma,
     computed on a coarser grid (block means) when sigma spans many pixels (the result is smooth)."""
     from scipy import fft
-    from scipy.ndimage import map_coordinates
 
     rows, cols = img.shape
     f = max(1, int(min(sigma_px) // 4))  # block size: at least 4 coarse pixels per sigma
@@ -101,11 +100,21 @@ def _gaussian_zero_padded(img: np.ndarray, sigma_px: tuple[float, float]) -> np.
     out = fft.irfft2(fft.rfft2(big) * transfer, s=(s0, s1))[:n0 + 2 * m, :n1 + 2 * m]
     if f == 1:
         return out
-    # back to full resolution: coarse pixel j (at out[j + m]) is centred on fine index f j + (f - 1) / 2
-    v = (np.arange(rows) - (f - 1) / 2.0) / f + m
-    u = (np.arange(cols) - (f - 1) / 2.0) / f + m
-    vv, uu = np.meshgrid(v, u, indexing="ij")
-    return map_coordinates(out, [vv, uu], order=1, mode="nearest")
+    # back to full resolution: coarse pixel j (at out[j + m]) is centred on fine index f j + (f - 1) / 2; bilinear
+    # interpolation (map_coordinates order 1, mode "nearest") is separable: along the rows, then the columns
+    i0, i1, w = _linear_weights((np.arange(rows) - (f - 1) / 2.0) / f + m, out.shape[0])
+    out = out[i0] * (1.0 - w)[:, None] + out[i1] * w[:, None]
+    i0, i1, w = _linear_weights((np.arange(cols) - (f - 1) / 2.0) / f + m, out.shape[1])
+    return out[:, i0] * (1.0 - w)[None, :] + out[:, i1] * w[None, :]
+
+
+def _linear_weights(x: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear interpolation at coordinates x of samples 0..n-1, clamped to the end samples (as
+    scipy.ndimage.map_coordinates, order 1, mode "nearest", along one axis): indices i0, i1 and weight of i1."""
+    x = np.clip(np.asarray(x, dtype=float), 0.0, n - 1.0)
+    i0 = np.minimum(np.floor(x).astype(int), n - 1)
+    i1 = np.minimum(i0 + 1, n - 1)
+    return i0, i1, x - i0
 
 
 def scatter_signal(primary, thickness_cm, model: ScatterModel, pixel_spacing_mm) -> np.ndarray:

@@ -19,6 +19,7 @@ cousin of the DRR's line integral).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -26,7 +27,7 @@ from carmnav.ct import Volume
 from carmnav.errors import InputError
 from carmnav.geometry import Projector
 from carmnav.xray._detector import Detector, get_detector
-from carmnav.xray._kernels import spectral_sum
+from carmnav.xray._kernels import reading_and_log, spectral_sum
 from carmnav.xray._materials import MaterialVolumes, decompose, mass_line_integrals
 from carmnav.xray._scatter import ScatterModel, scatter_signal
 from carmnav.xray._spectrum import Spectrum, heel_factor, mass_attenuation, tube_spectrum
@@ -118,6 +119,18 @@ def _geometry_factor(projector: Projector, model: PhysicsModel) -> np.ndarray:
     return g
 
 
+@lru_cache(maxsize=64)
+def _spectral_tables(spectrum: Spectrum, detector: Detector, materials: tuple) -> tuple:
+    """(mu (M, E) cm^2/g, w (E, 2)) for a spectrum, a detector and materials (cached: xraydb is asked once)."""
+    e = spectrum.energies_kev
+    mus = np.array([mass_attenuation(m, e) for m in materials]).reshape(len(materials), len(e))
+    resp1, resp2 = detector.response(e)
+    w = np.stack([spectrum.fluence * resp1, spectrum.fluence * resp2], axis=1)
+    for a in (mus, w):
+        a.setflags(write=False)
+    return mus, w
+
+
 def polychromatic_primary(mass_g_per_cm2: dict, spectrum: Spectrum, detector: Detector, photons_scale,
                           materials=None) -> tuple[np.ndarray, np.ndarray]:
     """Noise-free primary signal and its variance-to-mean ratio, (rows, cols) each, DU and DU.
@@ -126,18 +139,20 @@ def polychromatic_primary(mass_g_per_cm2: dict, spectrum: Spectrum, detector: De
     spectrum's fluence (per mm^2 per mAs at 1000 mm) into photons per pixel. materials : {name: Material} for
     names that are not built in (e.g. from :class:`MaterialVolumes`).
     """
-    e = spectrum.energies_kev
+    from carmnav.xray._materials import get_material
+
     names = list(mass_g_per_cm2)
     shape = np.shape(next(iter(mass_g_per_cm2.values()))) if names else np.shape(photons_scale)
-    mus = np.array([mass_attenuation((materials or {}).get(n, n), e) for n in names]).reshape(len(names), len(e))
-    resp1, resp2 = detector.response(e)
-    w = np.stack([spectrum.fluence * resp1, spectrum.fluence * resp2], axis=1)  # (E, 2)
+    mats = tuple(get_material((materials or {}).get(n, n)) for n in names)
+    mus, w = _spectral_tables(spectrum, detector, mats)
     n_pix = int(np.prod(shape))
     if names:
-        a = np.stack([np.asarray(mass_g_per_cm2[n], dtype=np.float64).reshape(-1) for n in names], axis=1)
+        a = np.empty((n_pix, len(names)), dtype=np.float32)
+        for i, n in enumerate(names):
+            a[:, i] = np.asarray(mass_g_per_cm2[n]).reshape(-1)
+        out = spectral_sum(a, mus, w)
     else:
-        a = np.zeros((n_pix, 0))
-    out = spectral_sum(a, mus, w) if names else np.broadcast_to(w.sum(axis=0), (n_pix, 2))
+        out = np.broadcast_to(w.sum(axis=0), (n_pix, 2))
     mean = out[:, 0].reshape(shape) * photons_scale
     var = out[:, 1].reshape(shape) * photons_scale
     ratio = np.where(mean > 0, var / np.maximum(mean, 1e-300), 0.0)
@@ -159,7 +174,10 @@ def _blur(img: np.ndarray, sigma_mm: float, spacing) -> np.ndarray:
 
     if sigma_mm <= 0:
         return img
-    return gaussian_filter(img, (sigma_mm / spacing[0], sigma_mm / spacing[1]), mode="nearest")
+    sig = (sigma_mm / spacing[0], sigma_mm / spacing[1])
+    if all(int(4.0 * s + 0.5) == 0 for s in sig):  # gaussian_filter's kernel radius (truncate 4): the identity
+        return img
+    return gaussian_filter(img, sig, mode="nearest")
 
 
 def physics_from_mass(mass_g_per_cm2: dict, projector: Projector, model: PhysicsModel | None = None, *, rng=None,
@@ -201,13 +219,11 @@ def physics_from_mass(mass_g_per_cm2: dict, projector: Projector, model: Physics
         flat_r = (1 - det.glare_fraction) * flat_r + det.glare_fraction * gaussian_filter(flat_r, gs, mode="constant")
     if model.noise and det.electronic_noise_du > 0:
         reading = reading + rng.normal(0.0, det.electronic_noise_du, reading.shape)
-    reading = np.clip(reading, 0.0, det.saturation_du)  # the flat field stays unclipped: a gain calibration
-    inside = (scale > 0) & (flat_r > 0)  # the irradiated field (an image intensifier's disc); log 0 outside
-    log = np.zeros(reading.shape)
-    floor = max(det.electronic_noise_du, 1e-3)
-    log[inside] = -np.log(np.maximum(reading[inside], floor) / flat_r[inside])
+    # clipped at saturation (the flat field stays unclipped: a gain calibration); the log inside the irradiated
+    # field (scale > 0 and flat > 0: an image intensifier's disc), 0 outside
+    reading, log = reading_and_log(reading, flat_r, scale, max(det.electronic_noise_du, 1e-3), det.saturation_du)
     f32 = np.float32
-    return PhysicsXRay(reading.astype(f32), log.astype(f32), p_g.astype(f32), s_g.astype(f32), flat_r.astype(f32),
+    return PhysicsXRay(reading, log, p_g.astype(f32), s_g.astype(f32), flat_r.astype(f32),
                        {n: np.asarray(v, dtype=f32) for n, v in mass_g_per_cm2.items()}, water.astype(f32), model)
 
 
