@@ -29,6 +29,33 @@ def _read_initial(path: Path):
                       "in the tracker frame")
 
 
+def _cached_volumes(ct: Path, cache: Path, labels: Path | None, names):
+    """(the unmasked prepared CT for the overlays, the one to register: masked with ``--only``, the cache's record
+    for result.json) through the prepared-volume cache (carmnav.registration._cache); the CT is read at most once."""
+    from carmnav.ct import load_volume
+    from carmnav.registration._cache import cached_prepared_volume
+
+    loaded = {}
+
+    def load_once(path):
+        if "v" not in loaded:
+            loaded["v"] = load_volume(path)
+        return loaded["v"]
+
+    shown, info = cached_prepared_volume(ct, cache, load_volume=load_once)
+    infos = [info]
+    reg = shown
+    if labels is not None:
+        reg, info_m = cached_prepared_volume(ct, cache, load_volume=load_once, labels_path=labels, label_names=names)
+        infos.append(info_m)
+    status = "hit" if all(i.status == "hit" for i in infos) else \
+        "rebuilt" if any(i.status == "rebuilt" for i in infos) else "miss"
+    record = {"status": status, "entry": ", ".join(str(i.path) for i in infos),
+              "reason": "; ".join(i.reason for i in infos if i.reason),
+              "times_s": [i.times_s for i in infos]}
+    return shown, reg, record
+
+
 def register(app: typer.Typer) -> None:
     @app.command("register")
     def register_cmd(
@@ -48,6 +75,10 @@ def register(app: typer.Typer) -> None:
         ncc_threshold: float = typer.Option(None, "--ncc-threshold", help="Final NCC each view must reach "
                                             "(default 0.9; 0.7 with --only)."),
         no_global: bool = typer.Option(False, "--no-global", help="Skip the CMA-ES global stage."),
+        cache: Path = typer.Option(None, "--cache", help="Cache folder for the prepared CT (e.g. "
+                                   "~/.cache/carmnav/prepared): the first run stores it, later runs on the same CT "
+                                   "and options load it memory-mapped instead of reading and preparing the CT. "
+                                   "Never the CT's own folder."),
     ) -> None:
         """Register a CT to X-rays (intensity-based 2D/3D); write tracker_from_ct and overlay PNGs."""
         from carmnav.ct import load_labels, load_volume, roi
@@ -65,7 +96,6 @@ def register(app: typer.Typer) -> None:
             raise InputError("--only needs --roi (which structure to keep)")
         ensure_folder(out.parent, "output folder", create=False)  # before the slow part, not after it
         initial = _read_initial(init) if init is not None else None
-        volume = load_volume(ct)
         xr = [read_xray(p) for p in xrays]
         target = None
         mask = lab_names = None
@@ -74,17 +104,27 @@ def register(app: typer.Typer) -> None:
             target = roi(lab, roi_name)
             if only:
                 mask, lab_names = lab, [roi_name]
-        res = run_registration(volume, xr, initial, metric=metric, roi=target, mask=mask, labels=lab_names,
+        cache_info = None
+        if cache is None:
+            reg_volume = load_volume(ct)  # prepared inside register() (masked with --only), cached on the Volume
+            shown = prepared_volume(reg_volume)
+        else:
+            shown, reg_volume, cache_info = _cached_volumes(ct, cache, labels if only else None, lab_names)
+        res = run_registration(reg_volume, xr, initial, metric=metric, roi=target, mask=mask, labels=lab_names,
                                fine_px=fine_px, ncc_threshold=ncc_threshold, global_search=not no_global)
         overlays = []
         for k, x in enumerate(xr):
             png = out.with_name(f"{out.stem}_overlay_{k}.png")
-            write_overlay(png, prepared_volume(volume), res.tracker_from_ct, x.line_integral(), x.projector)
+            write_overlay(png, shown, res.tracker_from_ct, x.line_integral(), x.projector)
             overlays.append(png.name)
         details = res.to_json()
         details.pop("tracker_from_ct")
+        extra = {} if cache_info is None else {"cache": cache_info}
         write_transform(out, res.tracker_from_ct, "ct", "tracker", **details, overlays=overlays,
-                        ct=str(ct), xrays=[str(p) for p in xrays])
+                        ct=str(ct), xrays=[str(p) for p in xrays], **extra)
+        if cache_info is not None:
+            typer.echo(f"prepared CT: cache {cache_info['status']} ({cache_info['entry']})"
+                       + (f"; the old entry was {cache_info['reason']}" if cache_info["reason"] else ""))
         typer.echo(f"{res.message}; {res.iterations} iterations, {res.time_s:.2f} s")
         typer.echo("covariance: uncalibrated (a noise-model estimate, not a validated confidence region; "
                    "covariance_calibrated false in the result)" if not res.covariance_calibrated else

@@ -10,9 +10,12 @@
 - Metrics on log images with masks: :func:`ncc`, :func:`gradient_correlation`, :func:`patch_ncc`,
   :func:`multiscale_ncc`, :func:`mutual_information` (and :class:`Metric` with residual forms).
 - :func:`evaluate`: seeded random initial offsets, mTRE over a target region, success rate, capture range, time.
+- :func:`cached_prepared_volume`: the prepared CT from a disk cache (memory-mapped ``.npy``, keyed by the CT's
+  content and the preparation's parameters, validated on load), as ``carmnav register --cache DIR`` uses it.
 See docs/registration.md.
 """
 
+from carmnav.registration._cache import CacheInfo, cached_prepared_volume, user_cache_dir
 from carmnav.registration._evaluate import Evaluation, evaluate, mtre, random_offsets
 from carmnav.registration._metrics import (
     METRICS,
@@ -53,11 +56,13 @@ __all__ = [
     "SIMILARITY_THRESHOLD_GC",
     "STRUCTURE_MAX",
     "RegistrationSettings",
+    "CacheInfo",
     "Evaluation",
     "Metric",
     "Result",
     "View",
     "as_views",
+    "cached_prepared_volume",
     "carm_view",
     "simulate_views",
     "cov_about_origin",
@@ -76,5 +81,6 @@ __all__ = [
     "register",
     "register_once",
     "target_points",
+    "user_cache_dir",
     "write_overlay",
 ]

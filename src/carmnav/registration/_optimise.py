@@ -27,14 +27,16 @@ def fd_jacobian(residual, x: np.ndarray, h):
 
 
 def levenberg_marquardt(residual, x0, *, h, lower, upper, max_iterations: int = 20, tol: float = 0.02,
-                        trace=None, label: str = "lm"):
+                        trace=None, label: str = "lm", final_jacobian: bool = True):
     """Minimise 0.5 |residual(x)|^2 from x0 (6,) inside [lower, upper] (6,) each.
 
     Each iteration: one batch of 13 evaluations for r and J (central differences, step h), then three damped
     Gauss-Newton steps (damping lambda/10, lambda, 10 lambda) in one batch; the best one that lowers the cost is
     taken. Stops when the step is below ``tol`` (scaled units, mm) or nothing lowers the cost at high damping.
 
-    Returns (x, cost, iterations, (J, r) at x for the covariance).
+    Returns (x, cost, iterations, (J, r) at x for the covariance). The Jacobian at the final x is computed only
+    when it is not known yet (after a last accepted step) and ``final_jacobian`` asks for it; else J is None
+    (r is always the residual at x).
     """
     x = np.asarray(x0, dtype=float).copy()
     lam = 1e-2
@@ -62,8 +64,9 @@ def levenberg_marquardt(residual, x0, *, h, lower, upper, max_iterations: int = 
             step = float(np.linalg.norm(cand[k] - x))
             x = cand[k]
             cost = float(costs[k])
+            r, jac = rc[k], None  # the Jacobian at the new x is not known yet
             lam = max((lam * 0.1, lam, lam * 10.0)[k] * 0.5, 1e-6)
-            if step < tol:
+            if step < tol or it == max_iterations:
                 break
             r, jac = fd_jacobian(residual, x, h)
             cost = 0.5 * float(r @ r)
@@ -71,7 +74,8 @@ def levenberg_marquardt(residual, x0, *, h, lower, upper, max_iterations: int = 
             lam *= 100.0
             if lam > 1e4:
                 break
-    r, jac = fd_jacobian(residual, x, h)
+    if jac is None and final_jacobian:
+        r, jac = fd_jacobian(residual, x, h)
     return x, 0.5 * float(r @ r), it, (jac, r)
 
 

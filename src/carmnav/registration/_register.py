@@ -125,6 +125,17 @@ class RegistrationSettings:
     depth_search_mm : one view only: after the last level, a 1-D cost profile along the beam over +-this (mm), one
         pyramid level finer, then ``depth_refine_iterations`` Levenberg-Marquardt iterations (6-DOF) at that level
         (0: off). ``depth_std_max_mm``: the threshold of ``Result.depth_reliable`` (:data:`DEPTH_STD_MAX_MM`).
+    depth_margin_mm : the detector margin of the depth refinement's window about the target at the refined pose,
+        mm (None: the crop of ``margin_mm`` made at the initial pose).
+    depth_profile_step_mm : the step of that coarse depth profile, mm (the fine one is +-1.5 mm in 0.25 mm steps
+        about its best point, so any step up to 1.5 mm finds the same minimum).
+    tol_px, coarse_tol_px : Levenberg-Marquardt stops when a step moves less than this (pixels at the target of
+        that level) at the finest level, and at the coarser levels (where the next level refines anyway).
+    coarse_scatter_rounds, fine_scatter_rounds : (scatter fit, optimisation) rounds with the wide field at the
+        coarser levels and at the finest (before its narrow round).
+    restart_on_structure : :func:`register` restarts also when the verdict fails on the residual's structure alone
+        (similarity, NCC and bounds passing). Off by default: on every benchmark case such a pose was right
+        (docs/registration.md, "Speed"), and a restart only found it again, at the cost of a whole run.
     seed : CMA-ES seed (the result is deterministic for a given seed).
     """
 
@@ -149,6 +160,13 @@ class RegistrationSettings:
     depth_search_mm: float = 6.0
     depth_std_max_mm: float = DEPTH_STD_MAX_MM
     depth_refine_iterations: int = 6
+    depth_profile_step_mm: float = 1.0
+    depth_margin_mm: float | None = None
+    tol_px: float = 0.05
+    coarse_tol_px: float = 0.05
+    coarse_scatter_rounds: int = 2
+    fine_scatter_rounds: int = 2
+    restart_on_structure: bool = False
     seed: int = 0
 
 
@@ -201,6 +219,10 @@ class Result:
     depth_reliable : False (one view) when ``depth_std_mm`` exceeds ``depth_std_max_mm`` or the depth profile's
         minimum lies at the edge of its search; ``message`` then says so. Independent of ``converged``.
     depth_search : one view only: the depth profiles and the finer-level refinement (offsets mm, costs, levels).
+    structure_only : the verdict failed on the residual's structure alone (every other test passed); such a run
+        is not restarted unless ``restart_on_structure``.
+    step_times_s : wall time per step of the kept run, s (``views``, ``level_<k>_setup``, ``global``,
+        ``level_<k>_local``, ``depth``, ``covariance``, ``verdict``); ``attempt_times_s`` the time of each run.
     """
 
     tracker_from_ct: np.ndarray
@@ -219,6 +241,7 @@ class Result:
     offset_from_initial: np.ndarray | None = None
     levels: list = field(default_factory=list)
     low_similarity: bool = False
+    structure_only: bool = False
     attempts: int = 1
     covariance_factor: float = 1.0
     depth_std_mm: float | None = None
@@ -227,6 +250,8 @@ class Result:
     covariance_calibrated: bool = False
     covariance_scale: float = 1.0
     verdict_stats: dict = field(default_factory=dict)
+    step_times_s: dict = field(default_factory=dict)
+    attempt_times_s: list = field(default_factory=list)
 
     def to_json(self) -> dict:
         """JSON-able summary (matrices as nested lists)."""
@@ -251,10 +276,13 @@ class Result:
             "offset_from_initial": None if self.offset_from_initial is None else self.offset_from_initial.tolist(),
             "levels": self.levels,
             "attempts": self.attempts,
+            "structure_only": bool(self.structure_only),
             "covariance_factor": self.covariance_factor,
             "depth_std_mm": self.depth_std_mm,
             "depth_reliable": bool(self.depth_reliable),
             "depth_search": self.depth_search,
+            "step_times_s": self.step_times_s,
+            "attempt_times_s": self.attempt_times_s,
             "trace": self.trace,
         }
 
@@ -390,19 +418,29 @@ def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, 
     """Register ``volume`` to ``xrays``: the tracker_from_ct that maximises the similarity of X-rays and DRRs.
 
     One run of the pipeline (see :func:`register_once` for the arguments and :class:`RegistrationSettings` for
-    every option, given as ``settings=`` or keyword options); when its verdict fails on the similarity or (one
-    view) its depth is flagged unreliable, one run without the global stage (local descent from the start), then
-    up to ``restarts`` more runs with another CMA-ES seed and a 1.5x wider global step, until one passes; the best
-    by similarity is kept (``Result.attempts`` counts the runs; times add up).
+    every option, given as ``settings=`` or keyword options); when its verdict fails on the similarity or the NCC
+    (or, with ``restart_on_structure``, on the residual's structure alone) or (one view) its depth is flagged
+    unreliable, one run without the global stage (local descent from the start), then up to ``restarts`` more runs
+    with another CMA-ES seed and a 1.5x wider global step, until one passes; the best by similarity is kept
+    (``Result.attempts`` counts the runs, ``Result.attempt_times_s`` their times; ``time_s`` is the total).
     """
     t0 = time.perf_counter()
     s = _settings(settings, options, "register")
 
+    times: list = []
+
     def once(run_settings):
-        return register_once(volume, xrays, initial_tracker_from_ct, roi=roi, mask=mask, labels=labels,
-                             settings=run_settings)
+        r = register_once(volume, xrays, initial_tracker_from_ct, roi=roi, mask=mask, labels=labels,
+                          settings=run_settings)
+        times.append(r.time_s)
+        return r
 
     def poor(r):
+        # A failure on the residual's structure alone (similarity, NCC and bounds passing) is not restarted unless
+        # asked: on every measured case such a pose was right (docs/registration.md, Speed), and a restart ends
+        # there again at the cost of a whole run.
+        if r.structure_only and not s.restart_on_structure:
+            return not r.depth_reliable
         return r.low_similarity or not r.depth_reliable
 
     best = once(s)
@@ -421,6 +459,7 @@ def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, 
         if res.similarity > best.similarity:
             best = res
     best.attempts = attempts
+    best.attempt_times_s = times
     best.time_s = time.perf_counter() - t0
     return best
 
@@ -448,8 +487,10 @@ def register_once(volume, xrays, initial_tracker_from_ct=None, *, roi=None, mask
     (:func:`_covariance_step`) and the verdict (:func:`_verdict`).
     """
     t0 = time.perf_counter()
+    clock = _StepClock()
     s = _settings(settings, options, "register_once")
     pb = _views_step(volume, xrays, initial_tracker_from_ct, roi, mask, labels, s)
+    clock.lap("views")
     trace: list = []
     levels_info: list = []
     pose = pb.init.copy()
@@ -457,19 +498,28 @@ def register_once(volume, xrays, initial_tracker_from_ct=None, *, roi=None, mask
     out = None
     for k in range(pb.n_stages):
         lvl = _level(pb, k, pose)
-        z = _global_stage(pb, lvl, trace) if k == 0 and s.global_search else lvl.zero
+        clock.lap(f"level_{k}_setup")
+        if k == 0 and s.global_search:
+            z = _global_stage(pb, lvl, trace)
+            clock.lap("global")
+        else:
+            z = lvl.zero
         out = _local_stage(pb, lvl, z, trace)
+        clock.lap(f"level_{k}_local")
         pose = out.pose
         iterations += out.iterations
         levels_info.append(out.info)
     final = _Final(out.stage, out.s, out.cost, out.last, out.at_bound, None)
     if len(pb.views) == 1 and s.depth_search_mm > 0:
         pose, final = _depth_refinement(pb, pose, final, lvl.h)
+        clock.lap("depth")
     ncc_views = final.stage.ncc(final.s)
     sim = float(1.0 - final.cost) if pb.metric.has_residual else float(-final.cost)
     cov_c, cov_o, cov_factor = _covariance_step(pb, pose, final, lvl.h)
+    clock.lap("covariance")
     structure = _structure(pb, final)
     v = _verdict(pb, pose, sim, ncc_views, final.at_bound, cov_c, final.depth, structure)
+    clock.lap("verdict")
     scale = _covariance_scale(pb, v, mask)
     if scale is not None and cov_c is not None:
         cov_c, cov_o = cov_c * scale, cov_o * scale
@@ -494,6 +544,7 @@ def register_once(volume, xrays, initial_tracker_from_ct=None, *, roi=None, mask
         offset_from_initial=offset_params(pose, pb.init, pb.centre_at(pb.init)),
         levels=levels_info,
         low_similarity=v.low_similarity,
+        structure_only=v.structure_only,
         covariance_factor=cov_factor,
         depth_std_mm=v.depth_std_mm,
         depth_reliable=v.depth_reliable,
@@ -501,7 +552,21 @@ def register_once(volume, xrays, initial_tracker_from_ct=None, *, roi=None, mask
         covariance_calibrated=scale is not None and cov_c is not None,
         covariance_scale=1.0 if scale is None else float(scale),
         verdict_stats=stats,
+        step_times_s=clock.times,
     )
+
+
+class _StepClock:
+    """Wall time per step of one run (s), for ``Result.step_times_s`` (the profile of docs/registration.md)."""
+
+    def __init__(self):
+        self.times: dict = {}
+        self._t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        t = time.perf_counter()
+        self.times[name] = self.times.get(name, 0.0) + t - self._t
+        self._t = t
 
 
 # --- step 1: views, volume and the problem every step shares ----------------------------------------------------
@@ -599,6 +664,7 @@ class _LevelSetup:
     basis: np.ndarray
     h_z: np.ndarray
     s_ref: np.ndarray
+    scatter_sigma: float | None = None
 
     @property
     def zero(self) -> np.ndarray:
@@ -632,8 +698,10 @@ def _level(pb: _Problem, k: int, pose: np.ndarray) -> _LevelSetup:
     sens = st.sensitivity(pb.box_ct)
     h = np.clip(0.5 / np.maximum(sens, 1e-9), 0.2, 16.0 * px)
     s_ref = np.zeros(6)
+    scatter_sigma = None
     if s.scatter:
-        st.fit_scatter(s_ref)
+        scatter_sigma = 30.0
+        st.fit_scatter(s_ref, sigma_mm=scatter_sigma)
     # A single view sees depth along its beam only as magnification: keep it fixed except at the finest
     # level, so that the flat direction cannot drift at coarse levels (or under the global search).
     if len(sv) == 1 and k < pb.n_stages - 1:
@@ -642,7 +710,7 @@ def _level(pb: _Problem, k: int, pose: np.ndarray) -> _LevelSetup:
     else:
         basis = np.eye(6)
     h_z = np.abs(basis.T) @ h / np.maximum(np.abs(basis.T).sum(axis=1), 1e-12)
-    return _LevelSetup(k, st, vls, px, lo, hi, h, basis, h_z, s_ref.copy())
+    return _LevelSetup(k, st, vls, px, lo, hi, h, basis, h_z, s_ref.copy(), scatter_sigma)
 
 
 # --- step 2: global stage -----------------------------------------------------------------------------------------
@@ -685,17 +753,23 @@ def _local_stage(pb: _Problem, lvl: _LevelSetup, z: np.ndarray, trace: list) -> 
     stage_trace: list = []
     it = 0
     last = None
-    sigmas = [s.scatter_sigma_mm, s.scatter_sigma_mm] if s.scatter else [None]
-    if s.scatter and k == pb.n_stages - 1 and s.scatter_sigma_fine_mm:
+    finest = k == pb.n_stages - 1
+    rounds = max(1, int(s.fine_scatter_rounds if finest else s.coarse_scatter_rounds))
+    sigmas = [s.scatter_sigma_mm] * rounds if s.scatter else [None]
+    if s.scatter and finest and s.scatter_sigma_fine_mm:
         sigmas.append(s.scatter_sigma_fine_mm)
-    for sig in sigmas:
+    # The last (Jacobian, residual) is needed only where the covariance takes it: the finest level, unless one
+    # view's depth refinement makes its own (then no Levenberg-Marquardt run here ends with a spare Jacobian).
+    need_last = finest and not (len(pb.views) == 1 and s.depth_search_mm > 0)
+    tol = (s.tol_px if finest else s.coarse_tol_px) * lvl.px
+    for i, sig in enumerate(sigmas):
         z_before, last_before = z, last
-        if sig is not None:
+        if sig is not None and not (i == 0 and sig == lvl.scatter_sigma and not np.any(z)):  # _level fitted it
             st.fit_scatter(lvl.lift(z)[0], sigma_mm=sig)
         if metric.has_residual:
             z, c, n_it, last = levenberg_marquardt(lambda z: st.residual(lvl.lift(z)), z, h=lvl.h_z, lower=-inf,
-                                                   upper=inf, max_iterations=s.max_iterations, tol=0.05 * lvl.px,
-                                                   trace=stage_trace)
+                                                   upper=inf, max_iterations=s.max_iterations, tol=tol,
+                                                   trace=stage_trace, final_jacobian=need_last)
         else:
             z, c, n_it = lbfgs(lambda z: st.cost(lvl.lift(z)), z, h=lvl.h_z, lower=-inf, upper=inf,
                                max_iterations=2 * s.max_iterations, trace=stage_trace)
@@ -745,14 +819,21 @@ def _depth_refinement(pb: _Problem, pose: np.ndarray, final: _Final, h: np.ndarr
     stage rebuilt about the refined pose, the wide scatter field, the Jacobian by central differences)."""
     s, metric = pb.settings, pb.metric
     vls = [max(0, f - 1) for _, f in pb.pyramid]
-    pose, depth = _depth_search(pb.crops, vls, pb.dv, metric, pose, pb.centre_ct, pb.radius,
+    crops = pb.crops
+    if s.depth_margin_mm is not None:  # a tighter window about the target at the current pose
+        box_tr = apply(pose, pb.box_ct)
+        crops = [crop_view(v, box_tr, s.depth_margin_mm, 2 ** max(vls)) for v in pb.views]
+    pose, depth = _depth_search(crops, vls, pb.dv, metric, pose, pb.centre_ct, pb.radius,
                                 s.scatter_sigma_fine_mm if s.scatter else None, s.depth_search_mm,
-                                np.maximum(0.5 * h, 0.1), s.depth_refine_iterations)
+                                np.maximum(0.5 * h, 0.1), s.depth_refine_iterations, s.depth_profile_step_mm)
     st = _Stage(final.stage.views, pb.dv, final.stage.vol_level, metric, pose, pb.centre_at(pose), pb.radius)
     if s.scatter:
         st.fit_scatter(np.zeros(6), sigma_mm=s.scatter_sigma_mm)
     s0 = np.zeros(6)
-    if metric.has_residual:
+    if metric.has_residual and "jac_r" in depth:  # the covariance uses the finer level's Jacobian: r is enough
+        r = st.residual(s0[None])[0]
+        c, last = 0.5 * float(r @ r), (None, r)
+    elif metric.has_residual:
         r, jac = fd_jacobian(st.residual, s0, h)
         c, last = 0.5 * float(r @ r), (jac, r)
     else:
@@ -803,6 +884,7 @@ class _Verdict:
     low_similarity: bool
     depth_std_mm: float | None
     depth_reliable: bool
+    structure_only: bool = False
 
 
 def _verdict(pb: _Problem, pose: np.ndarray, sim: float, ncc_views: np.ndarray, at_bound: bool, cov_c,
@@ -860,7 +942,8 @@ def _verdict(pb: _Problem, pose: np.ndarray, sim: float, ncc_views: np.ndarray, 
     msg = ("converged: NCC " + ", ".join(f"{v:.3f}" for v in ncc_views)) if converged else \
         "did not converge: " + "; ".join(problems)
     msg += depth_msg
-    return _Verdict(converged, msg, bool(low_sim or bool(low) or structured), depth_std, depth_ok)
+    structure_only = bool(structured and len(problems) == 1)  # every other test passed
+    return _Verdict(converged, msg, bool(low_sim or bool(low) or structured), depth_std, depth_ok, structure_only)
 
 
 def _structure(pb: _Problem, final: _Final) -> float | None:
@@ -897,10 +980,11 @@ def _parabola(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return float(-b / (2 * a)), float(2 * a)
 
 
-def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma, search_mm, h, refine_iterations):
+def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma, search_mm, h, refine_iterations,
+                  step_mm: float = 0.5):
     """1-D search of the cost along the beam through the target centre, at detector levels ``vls``.
 
-    A coarse profile over +-search_mm (0.5 mm steps) finds the best depth; a fine profile (+-1.5 mm, 0.25 mm steps)
+    A coarse profile over +-search_mm (``step_mm`` steps) finds the best depth; a fine profile (+-1.5 mm, 0.25 mm steps)
     after refitting the scatter field there gives the vertex and curvature of the cost. Returns (pose, info) with
     info: offset_mm (applied), profile (offsets, costs), curvature (d2 cost / d depth^2, 1/mm^2), n_residuals,
     residual_variance, and the residual images' autocorrelation factor (see :func:`autocorrelation_factor`)."""
@@ -918,7 +1002,7 @@ def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma
 
     if scatter_sigma is not None:
         st.fit_scatter(np.zeros(6), sigma_mm=scatter_sigma)
-    d1 = np.arange(-search_mm, search_mm + 1e-9, 0.5)
+    d1 = np.arange(-search_mm, search_mm + 1e-9, step_mm)
     c1 = st.cost(params(d1))
     k = int(np.argmin(c1))
     d0 = float(d1[k])
@@ -945,6 +1029,7 @@ def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma
         info["n_residuals"] = int(r.size)
         info["residual_variance"] = float(r @ r) / max(r.size - 6, 1)
         info["autocorrelation_factor"] = residual_autocorrelation_factor(metric, st.views, r)
+    info["renders"] = st.renders
     info["stage"] = st
     info["s"] = s_best
     return st.poses(s_best[None])[0], info
