@@ -156,3 +156,24 @@ def test_labels_bad_values_and_unknown_name(tmp_path):
     lm = LabelMap(np.ones((4, 4, 4), np.int32), np.eye(4), {1: "vertebrae_L1"})
     _raises(LabelError, lambda: roi(lm, "vertebrae_L9"), "vertebrae_L9", "vertebrae_L1")
     _raises(LabelError, lambda: lm.mask("liver"), "liver")
+
+
+def test_gzip_through_isal_and_the_standard_library_agree_and_fail_alike(tmp_path, monkeypatch):
+    """The .nii.gz reader decompresses with ISA-L when it is installed; the standard library's gzip must give the
+    same bytes, and a damaged stream is the same one-line VolumeFileError either way."""
+    import carmnav.ct._io as io
+
+    payload = np.random.default_rng(1).integers(0, 255, 200_000, dtype=np.uint8).tobytes() * 3
+    packed = gzip.compress(payload)
+    assert io._gunzip(packed) == payload == gzip.decompress(packed)
+    vol = Volume(np.arange(4 * 5 * 6, dtype=np.float32).reshape(4, 5, 6), np.eye(4))
+    good = save_volume(vol, tmp_path / "v.nii.gz")
+    data = good.read_bytes()
+    bad = tmp_path / "bad.nii.gz"
+    bad.write_bytes(data[:40] + bytes(b ^ 0xFF for b in data[40:80]) + data[80:])
+    for isal_there in (True, False):
+        if not isal_there:
+            monkeypatch.setattr(io, "_isal_decompress", None)
+        np.testing.assert_array_equal(load_volume(good).hu, vol.hu)
+        with pytest.raises(VolumeFileError, match="damaged or truncated"):
+            load_volume(bad)

@@ -94,6 +94,23 @@ def _nifti_class(raw: bytes):
     return None
 
 
+try:
+    from isal.igzip import decompress as _isal_decompress
+    from isal.igzip_lib import IsalError
+
+    _ISAL_ERRORS: tuple = (IsalError,)
+except ImportError:  # optional speed-up: the standard library's gzip does the same, about 2.7x slower
+    _isal_decompress, _ISAL_ERRORS = None, ()
+
+
+def _gunzip(data: bytes) -> bytes:
+    """The decompressed bytes of a whole gzip stream, CRC and length checked: ISA-L's (the ``isal`` package: 0.57
+    s against 1.54 s for the 532-slice chest CT's 279 MB on this machine) when installed, else ``gzip``'s."""
+    if _isal_decompress is None:
+        return gzip.decompress(data)
+    return _isal_decompress(data)
+
+
 def _read_nifti(path: Path, float32: bool = False):
     """NIfTI-1/2, plain or gzipped. A .gz file is decompressed whole first, so that a truncated or corrupt
     stream (bad CRC, missing trailer) is reported, and the voxel data the header announces is checked against
@@ -102,13 +119,13 @@ def _read_nifti(path: Path, float32: bool = False):
 
     try:
         if path.name.lower().endswith(".gz"):
-            raw = gzip.decompress(path.read_bytes())
+            raw = _gunzip(path.read_bytes())
             have = len(raw)
         else:
             with open(path, "rb") as f:
                 raw = f.read(540)
             have = path.stat().st_size
-    except (OSError, EOFError, zlib.error) as e:
+    except (OSError, EOFError, zlib.error, *_ISAL_ERRORS) as e:
         raise VolumeFileError(f"{path}: not a readable NIfTI file, damaged or truncated ({_one_line(e)})") from None
     cls = _nifti_class(raw) if len(raw) >= 348 else None
     if cls is None:
