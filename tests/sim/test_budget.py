@@ -101,7 +101,8 @@ def test_guided_run_with_fine_alignment_ends_within_its_tolerance_in_the_truth(s
     q0 = room.device.home.copy()
     q0[:3] = [-400.0, 300.0, np.radians(8.0)]
     flo = floating_image(room, truth, plan["tracker_from_source"])
-    res = guided_positioning(room, plan, "mobile", q0, flo, 0.5, seed=3, fine=fine, tracker_from_ct_registered=truth)
+    res = guided_positioning(room, plan, "mobile", q0, flo, 0.5, seed=3, fine=fine, tracker_from_ct_registered=truth,
+                             replan=True)
     assert res["status"] == "ok" and res["reached"] and res["fine_met"] and res["fine_phase"]
     assert res["floating_at"].startswith("mobile goal")
     # the truth against the reference, within the tolerances plus 3 sd of the averaged reading's noise

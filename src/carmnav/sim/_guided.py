@@ -87,7 +87,7 @@ def _subsampled(times, path, every_s: float = 0.5) -> dict:
 
 def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc: float, *, seed: int = 0,
                        max_exposures: int = GUIDED_MAX_EXPOSURES, steps: int = 4000,
-                       tracker_from_ct_registered=None, fine: dict | None = None, replan: bool | None = None) -> dict:
+                       tracker_from_ct_registered=None, fine: dict | None = None, replan: bool = False) -> dict:
     """One guided positioning run from the true start joints q_start (8,) (mm, rad; base frame 0 at
     ``room.tracker_from_base``, which must be the plan's).
 
@@ -100,10 +100,13 @@ def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc
     fine : None (guidance ends after its coarse tolerances) or the keyword arguments of
         :class:`carmnav.guidance.FineAlignment` (e.g. :func:`carmnav.sim.fine_from_sensitivity`'s): a final
         fine-alignment phase on the averaged reading.
-    replan : (default: when ``fine`` is given) with ``tracker_from_ct_registered``, a "mobile" run too compares
-        its X-ray with the floating image re-planned at its TRACKED base: the plan's focal spot and beam, the roll
-        the five arm joints give from the base as read when guidance ended (a cart is never placed to a tenth of
-        a degree, and its heading error becomes image roll). ``cc_vs_plan`` is the CC with the plan's image.
+    replan : (default False) with ``tracker_from_ct_registered``, a "mobile" run too compares its X-ray with the
+        floating image re-planned at its TRACKED base: the plan's focal spot and beam, the roll the five arm joints
+        give from the base as read when guidance ended. Off by default: eight joints reach the plan's own pose, the
+        fine phase aligns the measured source pose to it, and the base as read carries the cart reading's noise
+        into such a reference (in one run of the unloaded benchmark 2 mm off where the source truly ended, 0.25 mm
+        from the plan: CC 0.752 against the re-planned image, 0.958 against the plan's). ``cc_vs_plan`` is the CC
+        with the plan's image either way.
     Returns a JSON-able dict: status ("ok", "unreachable", "blocked": no collision-free order), reached
     (guidance said done), cc (of the last image), ccs, exposures, accepted, true source errors (against the plan;
     ``*_ref`` against the reference the floating image is rendered from), the error budget of the last guidance
@@ -145,7 +148,7 @@ def guided_positioning(room, plan: dict, base: str, q_start, floating, accept_cc
         target, t_read = target_from_plan(plan, "mobile", dev), 0.0
     t_ref = np.asarray(plan["tracker_from_source"], dtype=float)
     plan_floating = floating
-    replan = fine is not None if replan is None else bool(replan)
+    replan = bool(replan)
     if base == "fixed" and tracker_from_ct_registered is not None:
         from carmnav.sim._imaging import floating_image
 
