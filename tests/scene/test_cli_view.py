@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from _igtl_peer import free_port as _free_port
 from carmnav.cli import app
 
 runner = CliRunner()
@@ -27,12 +28,6 @@ def _run(capsys, *args):
     with pytest.raises(SystemExit) as ex:
         main(["view", *args])
     return ex.value.code, capsys.readouterr().err
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _one_line_exit_2(res, *words):

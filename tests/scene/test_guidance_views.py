@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import json
 import re
-import socket
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from _igtl_peer import free_port as _free_port
 from carmnav.errors import InputError
 from carmnav.kinematics import JOINT_KEYS
 
@@ -132,12 +132,6 @@ def test_guidance_is_done_at_the_ghost_and_stops_on_a_stale_frame(demo_model):
     assert stale.status == "stopped" and "stale" in stale.message and not stale.shows_pose
     assert demo_model.remaining_moves(trk.frame(0), now_s=1.0) == []
     assert demo_model.status()["guidance"].startswith("DONE")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_server_guidance_panel_lists_the_guide_moves(demo_model):

@@ -3,20 +3,14 @@ plan_order and carmnav.guidance.Guide called directly), the base-first path's co
 message when no order is clear."""
 
 import re
-import socket
 
 import numpy as np
 
+from _igtl_peer import free_port as _free_port
 from carmnav.kinematics import JOINT_KEYS, joints_from_user, joints_to_user
 
 START = joints_from_user(np.array([0, 0, 0, 43.27, 0, 100, 0, 45.84]))  # docs/motion.md's example move
 GOAL = joints_from_user(np.array([0, 0, 0, 196.32, 0, 100, 0, -7.45]))
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _target_goal(model, goal) -> None:

@@ -5,30 +5,13 @@ see-through parts are drawn as one layer unless asked for both; the frames' quat
 
 from __future__ import annotations
 
-import socket
 import threading
 
 import numpy as np
 import pytest
 
+from _igtl_peer import free_port as _free_port
 from carmnav.errors import InputError
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def server(demo_model):
-    from carmnav.scene import serve
-
-    srv = serve(demo_model, port=_free_port())
-    try:
-        yield srv
-    finally:
-        srv.stop()
 
 
 def _record(srv) -> list:

@@ -13,23 +13,6 @@ from carmnav.errors import InputError
 from carmnav.kinematics import joints_to_user
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def server(demo_model):
-    from carmnav.scene import serve
-
-    srv = serve(demo_model, port=_free_port())
-    try:
-        yield srv
-    finally:
-        srv.stop()
-
-
 def test_a_busy_port_is_refused_naming_a_free_one(demo_model):
     from carmnav.scene import serve
 
