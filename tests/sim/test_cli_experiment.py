@@ -35,7 +35,7 @@ def test_quick_experiment_writes_results(tmp_path):
 def test_no_fine_ends_guidance_at_the_coarse_tolerances(tmp_path):
     out = tmp_path / "exp"
     r = CliRunner().invoke(_app(), ["experiment", "--out", str(out), "--n", "1", "--threads", "--quick",
-                                    "--no-registration", "--no-fine"])
+                                    "--no-registration", "--no-fine-alignment"])
     assert r.exit_code == 0, r.output
     data = json.loads((out / "experiment.json").read_text())
     assert data["fine"] is None and data["sensitivity"] is None

@@ -22,9 +22,10 @@ def register(app: typer.Typer) -> None:
         quick: bool = typer.Option(False, help="Coarser phantom and a 64-pixel detector (for a quick look)."),
         registration: bool = typer.Option(True, "--registration/--no-registration",
                                           help="Register the CT first (else the floating image uses the truth)."),
-        fine: bool = typer.Option(True, "--fine/--no-fine", help="Guidance ends with the fine-alignment phase "
-                                  "(tolerances from the CC sensitivity, an averaged still reading); --no-fine: "
-                                  "done after the coarse per-joint tolerances."),
+        fine: bool = typer.Option(True, "--fine-alignment/--no-fine-alignment",
+                                  help="Guidance ends with the fine-alignment phase (tolerances from the CC "
+                                  "sensitivity, an averaged still reading); --no-fine-alignment: done after the "
+                                  "coarse per-joint tolerances."),
     ) -> None:
         """Phantom, registration and plan as in the demo, then manual, fixed-base and 8-DoF guided positioning
         N times each on the batch harness; writes DIR/experiment.json and prints the per-setting table."""
