@@ -26,7 +26,7 @@ def test_settings_are_frozen_and_carry_the_named_thresholds():
         s.seed = 3
     assert s.depth_std_max_mm == DEPTH_STD_MAX_MM == 0.2
     assert s.structure_max is None and s.similarity_threshold is None  # resolved to the named constants
-    assert 0.5 < SIMILARITY_THRESHOLD_GC < 1.0 and STRUCTURE_MAX > 1.0 and AT_BOUND_FRACTION == 0.8
+    assert 0.5 < SIMILARITY_THRESHOLD_GC < 1.0 and STRUCTURE_MAX is None and AT_BOUND_FRACTION == 0.8
     # Each threshold's docstring (the string after its assignment) says where it was chosen: commit and cases.
     import inspect
     import re
@@ -35,7 +35,7 @@ def test_settings_are_frozen_and_carry_the_named_thresholds():
 
     src = inspect.getsource(_register)
     for name in ("SIMILARITY_THRESHOLD_GC", "STRUCTURE_MAX", "DEPTH_STD_MAX_MM", "AT_BOUND_FRACTION"):
-        doc = re.search(rf'^{name} = [0-9.]+\n"""(.*?)"""', src, re.S | re.M)
+        doc = re.search(rf'^{name} = (?:[0-9.]+|None)\n"""(.*?)"""', src, re.S | re.M)
         assert doc is not None, name
         assert re.search(r"commit\s+[0-9a-f]{7}", doc.group(1)) and ("case" in doc.group(1)), name
     # The tuned ones name the script and the seeds that chose them.
@@ -110,10 +110,14 @@ def test_verdict_flags_a_structured_residual_and_calibration_applies_only_to_its
     beam = pb.views[0].projector.beam_direction
     cov = np.zeros((6, 6))
     cov[3:, 3:] = np.outer(beam, beam) * 0.1 ** 2 + np.eye(3) * 1e-6
-    ok = _verdict(pb, pb.init, 0.95, np.array([0.97]), False, cov, {"edge": False}, structure=STRUCTURE_MAX - 0.5)
-    bad = _verdict(pb, pb.init, 0.95, np.array([0.97]), False, cov, {"edge": False}, structure=STRUCTURE_MAX + 0.5)
+    assert pb.structure_max is STRUCTURE_MAX is None  # by default no limit on the residual's structure
+    free = _verdict(pb, pb.init, 0.95, np.array([0.97]), False, cov, {"edge": False}, structure=1e6)
+    assert free.converged
+    pb = dataclasses.replace(pb, structure_max=27.0)  # a limit given (RegistrationSettings.structure_max)
+    ok = _verdict(pb, pb.init, 0.95, np.array([0.97]), False, cov, {"edge": False}, structure=26.5)
+    bad = _verdict(pb, pb.init, 0.95, np.array([0.97]), False, cov, {"edge": False}, structure=27.5)
     assert ok.converged and not bad.converged and bad.low_similarity
-    assert "residual is structured" in bad.message and f"{STRUCTURE_MAX:g}" in bad.message
+    assert "residual is structured" in bad.message and "27" in bad.message
     k = COVARIANCE_SCALE.get(1)
     assert _covariance_scale(pb, ok, None) == k  # gc, scatter, no mask, converged, reliable depth
     assert _covariance_scale(pb, bad, None) is None  # not converged: no calibration claimed

@@ -67,18 +67,17 @@ AT_BOUND_FRACTION = 0.8
 phantom test ``test_pose_at_bound_is_reported`` (a 6 mm in-plane pull against a 3 mm box); no benchmark case ends
 near the default 60 mm / 30 deg box, so the value is a choice, not a measurement."""
 
-STRUCTURE_MAX = 27.0
-"""Default ``structure_max`` of the verdict (gradient correlation without a mask): the final residual's
-autocorrelation sum F at the verdict's level (``Result.verdict_stats["structure"]``; 1 for a white residual) must
-not exceed it. A misaligned pose leaves the anatomy's edges in the residual (correlated over many pixels, F large);
-a right one leaves noise and a smoother model error. Chosen with :data:`SIMILARITY_THRESHOLD_GC` by
-benchmarks/registration_verdict.py (at commit 766029c plus this change) on the same tuning seeds 101 and 102
-(cases as there): right poses had F 3.4-5.2 (one view) and 13.1-14.9 (biplane), wrong ones 1.7-91; every wrong
-one was already below the GC threshold, so this second test decided no tuning case (it is the middle of the tied
-range) and guards only against a wrong pose with a high GC. It does not transfer: on the chest CT (same script,
-``--scene chest``, 6 cases per view count of seed 201) right poses had F 10-56 and half the one-view and all the
-biplane ones were called failures (benchmarks/README_registration.md); ``structure_max=None`` is the candidate to
-validate next."""
+STRUCTURE_MAX = None
+"""Default ``structure_max`` of the verdict (gradient correlation without a mask): None, no limit on the final
+residual's autocorrelation sum F (``Result.verdict_stats["structure"]``; 1 for a white residual); a number given as
+``structure_max`` makes a larger F a failure. Chosen by benchmarks/registration_verdict.py on the tuning seeds 101
+and 102 (at commit 766029c plus that change: 56 cases; right poses F 3.4-5.2 one view and 13.1-14.9 biplane, wrong
+ones 1.7-91), where the F test decided no tuning case (every wrong pose was already below
+:data:`SIMILARITY_THRESHOLD_GC`; 27, the middle of that tied range, was the value until commit e2ea3c4), and
+validated at commit e2ea3c4 on the held-out seeds 201 and 202 with no limit: the same verdict on all 66 phantom
+cases (0 of 50 right poses called failures, 0 of 16 wrong ones converged). On the chest CT (``--scene chest``, 6
+cases per view count of seed 201) right poses have F 10-56: with 27 half of the one-view and all of the biplane
+ones were called failures, so the test only ever failed right poses there."""
 
 COVARIANCE_SCALE = {1: 53.5, 2: 3.01}
 """Calibration of the covariance per number of views: the factor on the noise-model covariance (Gauss-Newton times
