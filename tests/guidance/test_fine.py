@@ -3,8 +3,8 @@ tolerances against forward kinematics, the operator's fine resolution, and the c
 
 import numpy as np
 import pytest
+from _guidance_plans import DEVICE, Q_TARGET, T_BASE, plan_for
 
-from carmnav.geometry import from_euler
 from carmnav.guidance import (
     FineAlignment,
     GuidanceState,
@@ -18,18 +18,8 @@ from carmnav.guidance import (
     simulate_guidance,
     target_from_plan,
 )
-from carmnav.kinematics import JOINT_KEYS, joints_to_dict, load_device
+from carmnav.kinematics import JOINT_KEYS
 from carmnav.tracking import SimulatedTracker, read_carm
-
-DEVICE = load_device("arcadis-varic")
-T_BASE = from_euler("z", [np.pi / 2], [0.0, -1611.0, 0.0])
-Q_TARGET = DEVICE.home + np.array([250.0, -180.0, 0.15, 60.0, 0.08, 40.0, 0.25, 0.35])
-
-
-def _plan(q=Q_TARGET):
-    return {"tracker_from_base": T_BASE, "tracker_from_source": T_BASE @ DEVICE.fk(q),
-            "joints_mobile_base": {"device": "arcadis-varic", "joints": joints_to_dict(q), "reachable": True},
-            "joints_fixed_base": None}
 
 
 @pytest.mark.parametrize("n", [1, 4, 16])
@@ -99,7 +89,7 @@ def _start():
 @pytest.mark.parametrize("seed", [0, 1])
 def test_fine_alignment_ends_within_its_tolerance_in_the_ground_truth(seed):
     fine = FineAlignment(shift_mm=(0.5, 0.5, 2.0), tilt_deg=(0.03, 0.03), frames=60)
-    plan = _plan()
+    plan = plan_for()
     truth_plan = plan["tracker_from_source"]
     ends = {}
     for f in (None, fine):
@@ -124,7 +114,7 @@ def test_fine_phase_averages_only_fresh_frames_after_the_last_move():
     fine = FineAlignment(frames=30)
     sim = SimulatedTracker(DEVICE, T_BASE, _start(), noise_mm=0.25, latency_s=0.03, dropout=0.2, dropout_burst=8,
                            seed=5)
-    g = Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE, max_age_s=0.15, fine=fine)
+    g = Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE, max_age_s=0.15, fine=fine)
     op = SimulatedOperator(DEVICE, seed=2)
     seen_fine = hold = 0
     now, dt = 0.0, 1.0 / 30.0

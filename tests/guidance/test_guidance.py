@@ -4,9 +4,9 @@ import json
 
 import numpy as np
 import pytest
+from _guidance_plans import DEVICE, Q_TARGET, T_BASE, plan_for
 from typer.testing import CliRunner
 
-from carmnav.geometry import from_euler
 from carmnav.guidance import (
     GuidanceError,
     Guide,
@@ -17,28 +17,18 @@ from carmnav.guidance import (
     state_table,
     target_from_plan,
 )
-from carmnav.kinematics import JOINT_KEYS, joints_to_dict, load_device
+from carmnav.kinematics import JOINT_KEYS
 from carmnav.tracking import SimulatedTracker, TrackerFrame
-
-DEVICE = load_device("arcadis-varic")
-T_BASE = from_euler("z", [np.pi / 2], [0.0, -1611.0, 0.0])
-Q_TARGET = DEVICE.home + np.array([250.0, -180.0, 0.15, 60.0, 0.08, 40.0, 0.25, 0.35])
-
-
-def _plan(q=Q_TARGET, device="arcadis-varic"):
-    return {"tracker_from_base": T_BASE, "tracker_from_source": T_BASE @ DEVICE.fk(q),
-            "joints_mobile_base": {"device": device, "joints": joints_to_dict(q), "reachable": True},
-            "joints_fixed_base": None}
 
 
 def test_target_from_plan_and_its_refusals():
-    t = target_from_plan(_plan(), "mobile", DEVICE)
+    t = target_from_plan(plan_for(), "mobile", DEVICE)
     assert np.allclose(t.q, Q_TARGET) and t.device == DEVICE.name and t.reachable
     with pytest.raises(GuidanceError, match="no joints_fixed_base"):
-        target_from_plan(_plan(), "fixed", DEVICE)
+        target_from_plan(plan_for(), "fixed", DEVICE)
     with pytest.raises(GuidanceError, match="not 'arcadis-varic'"):
-        target_from_plan(_plan(device="ziehm-vision"), "mobile", DEVICE)
-    no_base = {**_plan(), "tracker_from_base": None}
+        target_from_plan(plan_for(device="ziehm-vision"), "mobile", DEVICE)
+    no_base = {**plan_for(), "tracker_from_base": None}
     with pytest.raises(GuidanceError, match="tracker_from_base"):
         target_from_plan(no_base, "mobile", DEVICE)
 
@@ -46,7 +36,7 @@ def test_target_from_plan_and_its_refusals():
 def test_moves_have_the_remaining_sign_and_unit_base_first():
     q_now = DEVICE.home.copy()
     sim = SimulatedTracker(DEVICE, T_BASE, q_now, noise_mm=0.0, latency_s=0.0)
-    g = Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE)
+    g = Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE)
     s = g.update(sim.latest(1.0), 1.0)
     assert s.status == "move" and [m.joint for m in s.moves] == list(JOINT_KEYS)
     expect = Q_TARGET - q_now
@@ -77,7 +67,7 @@ def _start():
 def test_closed_loop_reaches_done_and_the_true_pose_is_within_tolerance(seed):
     tol = Tolerances()
     sim = SimulatedTracker(DEVICE, T_BASE, _start(), noise_mm=0.25, dropout=0.05, seed=seed)
-    g = Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE, tol)
+    g = Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE, tol)
     run = simulate_guidance(g, sim, SimulatedOperator(DEVICE, seed=seed), steps=4000)
     assert run.done, format_state(run.states[-1])
     # judged on the ground truth, not on the readings guidance used
@@ -95,7 +85,7 @@ def test_no_stale_pose_is_ever_shown_under_dropouts():
     max_age = 0.15
     sim = SimulatedTracker(DEVICE, T_BASE, _start(), rate_hz=30.0, latency_s=0.03, dropout=0.25, dropout_burst=8,
                            seed=11)
-    g = Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE, max_age_s=max_age)
+    g = Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE, max_age_s=max_age)
     run = simulate_guidance(g, sim, SimulatedOperator(DEVICE, seed=4), steps=1500, stop_when_done=False)
     shown = stopped = 0
     for s in run.states:
@@ -121,7 +111,7 @@ def test_no_stale_pose_is_ever_shown_under_dropouts():
 
 def test_operator_halts_while_guidance_is_stopped():
     sim = SimulatedTracker(DEVICE, T_BASE, _start(), dropout=0.3, dropout_burst=10, seed=5)
-    g = Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE, max_age_s=0.1)
+    g = Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE, max_age_s=0.1)
     run = simulate_guidance(g, sim, SimulatedOperator(DEVICE, seed=5), steps=600, stop_when_done=False)
     qs = np.array(run.q_true)
     for k, s in enumerate(run.states[:-1]):
@@ -134,7 +124,7 @@ def test_occluded_source_stops_guidance_then_it_resumes():
     q = DEVICE.home.copy()
     q[7] = np.radians(70.0)  # source markers out of view
     sim = SimulatedTracker(DEVICE, T_BASE, q)
-    g = Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE)
+    g = Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE)
     s = g.update(sim.latest(1.0), 1.0)
     assert s.status == "stopped" and "source markers" in s.message and not s.shows_pose
     q[7] = 0.0
@@ -144,13 +134,13 @@ def test_occluded_source_stops_guidance_then_it_resumes():
 
 def test_latency_above_the_age_limit_never_shows_a_pose():
     sim = SimulatedTracker(DEVICE, T_BASE, DEVICE.home, latency_s=0.3)
-    g = Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE, max_age_s=0.2)
+    g = Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE, max_age_s=0.2)
     states = [g.update(sim.latest(t), t) for t in np.linspace(0.5, 3, 40)]
     assert all(s.status == "stopped" and "stale" in s.message for s in states)
 
 
 def test_future_frames_no_bodies_and_time_going_back_stop():
-    g = Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE)
+    g = Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE)
     sim = SimulatedTracker(DEVICE, T_BASE, DEVICE.home, noise_mm=0.0, latency_s=0.0)
     f = sim.latest(2.0)
     assert "future" in g.update(f, f.timestamp_s - 0.5).message
@@ -159,17 +149,17 @@ def test_future_frames_no_bodies_and_time_going_back_stop():
     older = sim.frame(f.index - 3)
     assert "older than one already shown" in g.update(older, f.timestamp_s + 0.02).message
     blind = SimulatedTracker(DEVICE, T_BASE, DEVICE.home, visible_bodies=())
-    s = Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE).update(blind.latest(1.0), 1.0)
+    s = Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE).update(blind.latest(1.0), 1.0)
     assert "sees no C-arm body" in s.message
     empty = TrackerFrame(1.0, 30, {})
-    assert Guide(target_from_plan(_plan(), "mobile", DEVICE), DEVICE).update(empty, 1.0).status == "stopped"
+    assert Guide(target_from_plan(plan_for(), "mobile", DEVICE), DEVICE).update(empty, 1.0).status == "stopped"
 
 
 # --- the command line -------------------------------------------------------------------------------------------
 def _plan_file(tmp_path):
     from carmnav.io import write_json
 
-    p = _plan()
+    p = plan_for()
     p.update(source_pose={}, mode="translation")
     write_json(tmp_path / "plan.json", p)
     return tmp_path / "plan.json"
