@@ -25,7 +25,7 @@ def empty(shape, dtype=np.float32, order: str = "C") -> np.ndarray:
     """An uninitialised array like ``np.empty(shape, dtype, order=order)``; when it holds :data:`LARGE_BYTES` or
     more, its memory is an anonymous map without huge-page advice (zero-filled, released with the array)."""
     dtype = np.dtype(dtype)
-    shape = tuple(int(n) for n in np.atleast_1d(shape)) if not isinstance(shape, tuple) else shape
+    shape = tuple(int(n) for n in np.atleast_1d(shape))
     nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     if nbytes < LARGE_BYTES:
         return np.empty(shape, dtype=dtype, order=order)

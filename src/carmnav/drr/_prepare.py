@@ -141,7 +141,7 @@ def _offsets(source: _Source, shape, perm) -> list[np.ndarray]:
 
 def _build_layout(source: _Source, shape, perm) -> np.ndarray:
     """The kernels' padded copy with voxel axes ``perm`` (contiguous last), read-only."""
-    out = empty(tuple(int(shape[v]) + 2 * PAD for v in perm), dtype=np.float32)  # see carmnav._memory
+    out = empty(tuple(shape[v] + 2 * PAD for v in perm), dtype=np.float32)  # see carmnav._memory
     mask, use_mask, convert, mw, use_thr, thr, use_range, lo, hi = source.params()
     o0, o1, o2 = _offsets(source, shape, perm)
     fill_layout(source.flat, o0, o1, o2, mask, use_mask, convert, mw, use_thr, thr, use_range, lo, hi, out)
