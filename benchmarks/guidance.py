@@ -1,5 +1,7 @@
 """Benchmark of one guidance update (fit the cart and source bodies, read the joints by IK, retarget, compute the
-moves): ``python benchmarks/guidance.py [N]``. The goal of issue 12 is < 5 ms.
+moves): ``python benchmarks/guidance.py [N] [--fine]``. The goal of issue 12 is < 5 ms. ``--fine``: the guide
+has the fine-alignment phase (``FineAlignment(frames=102)``, the experiment's window), so the updates near the
+target average the still frames; the count of updates in each phase is printed.
 
 The first update (JIT compilation or numba cache load of the IK kernels) is timed apart; then N updates on N
 different simulated frames (0.25 mm marker noise, the C-arm moving along a path through the workspace): median,
@@ -17,9 +19,9 @@ import time
 import numpy as np
 
 
-def main(n: int = 2000) -> dict:
+def main(n: int = 2000, fine: bool = False) -> dict:
     from carmnav.geometry import from_euler
-    from carmnav.guidance import GuidanceTarget, Guide
+    from carmnav.guidance import FineAlignment, GuidanceTarget, Guide
     from carmnav.kinematics import load_device
     from carmnav.tracking import SimulatedTracker
 
@@ -36,29 +38,32 @@ def main(n: int = 2000) -> dict:
         q = device.home + s * (q_target - device.home) + wander
         sim.set_joints(np.clip(q, device.lower, device.upper), k / sim.rate_hz)
         frames.append(sim.frame(k))
-    guide = Guide(target, device)
+    guide = Guide(target, device, fine=FineAlignment(frames=102) if fine else None)
     t0 = time.perf_counter()
     guide.update(frames[0], frames[0].timestamp_s)
     first = time.perf_counter() - t0
-    times, cpu = [], []
+    times, cpu, phases = [], [], {}
     for f in frames[1:]:
         c0 = time.thread_time()
         t0 = time.perf_counter()
-        guide.update(f, f.timestamp_s)
+        st = guide.update(f, f.timestamp_s)
         times.append(time.perf_counter() - t0)
         cpu.append(time.thread_time() - c0)
+        phases[st.phase] = phases.get(st.phase, 0) + 1
     ms, cpu_ms = 1000.0 * np.array(times), 1000.0 * np.array(cpu)
     out = {"updates": n, "first_ms": 1000.0 * first, "median_ms": float(np.median(ms)),
            "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
            "cpu_median_ms": float(np.median(cpu_ms)), "cpu_p99_ms": float(np.percentile(cpu_ms, 99)),
-           "load_average": os.getloadavg()[0],
+           "load_average": os.getloadavg()[0], "phases": phases,
            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
                       f"{platform.python_version()}"}
     return out
 
 
 if __name__ == "__main__":
-    r = main(int(sys.argv[1]) if len(sys.argv) > 1 else 2000)
+    args = [a for a in sys.argv[1:] if a != "--fine"]
+    r = main(int(args[0]) if args else 2000, fine="--fine" in sys.argv[1:])
     print(f"guidance update over {r['updates']} frames: wall median {r['median_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, "
           f"max {r['max_ms']:.3f} ms; CPU median {r['cpu_median_ms']:.3f} ms, p99 {r['cpu_p99_ms']:.3f} ms (first "
-          f"call {r['first_ms']:.1f} ms, JIT or cache load); {r['machine']}, load average {r['load_average']:.1f}")
+          f"call {r['first_ms']:.1f} ms, JIT or cache load); {r['machine']}, load average {r['load_average']:.1f}; "
+          f"updates per phase {r['phases']}")
