@@ -34,19 +34,23 @@ def test_the_tracked_carm_follows_an_openigtlink_server_and_goes_stale_when_it_s
     try:
         srv.follow(trk)
         assert wait(lambda: demo_model.tracked_q is not None)
-        # the tracked (green) C-arm stands where the streamed poses put it, not at the sliders' joints
-        assert np.allclose(demo_model.tracked_q[[0, 1, 3, 5]], q[[0, 1, 3, 5]], atol=0.05)
-        assert np.allclose(demo_model.tracked_q[[2, 4, 6, 7]], q[[2, 4, 6, 7]], atol=1e-4)
-        tracked_src = demo_model.frames()["tracked/source"]
-        assert np.allclose(tracked_src, t_base @ dev.fk(q), atol=0.05)
-        assert srv.frames["tracked/source"].visible and np.allclose(srv.frames["tracked/source"].position,
-                                                                    tracked_src[:3, 3] * 1e-3, atol=1e-6)
-        assert not np.allclose(demo_model.q, q) and srv.tracked_age_s < 0.5
+        # the poll sets the model's tracked joints and then refreshes the scene under the server's lock: read
+        # both under it, so that a poll is seen whole
+        with srv.lock:
+            # the tracked (green) C-arm stands where the streamed poses put it, not at the sliders' joints
+            assert np.allclose(demo_model.tracked_q[[0, 1, 3, 5]], q[[0, 1, 3, 5]], atol=0.05)
+            assert np.allclose(demo_model.tracked_q[[2, 4, 6, 7]], q[[2, 4, 6, 7]], atol=1e-4)
+            tracked_src = demo_model.frames()["tracked/source"]
+            assert np.allclose(tracked_src, t_base @ dev.fk(q), atol=0.05)
+            assert srv.frames["tracked/source"].visible and np.allclose(srv.frames["tracked/source"].position,
+                                                                        tracked_src[:3, 3] * 1e-3, atol=1e-6)
+            assert not np.allclose(demo_model.q, q) and srv.tracked_age_s < 0.5
         assert peer.wait(timeout=30) == 0
         # the server stopped: within a second the tracked C-arm is hidden and the warning says why
         assert wait(lambda: demo_model.tracked_q is None, 3)
-        assert "tracked/source" not in demo_model.frames() and not srv.frames["tracked/source"].visible
-        w = " ".join(demo_model.warnings())
+        with srv.lock:
+            assert "tracked/source" not in demo_model.frames() and not srv.frames["tracked/source"].visible
+            w = " ".join(demo_model.warnings())
         assert "stale" in w and "not connected" in w, w
         assert wait(lambda: "stale" in srv.warnings_text.content, 3)  # the page says it too
     finally:
