@@ -146,7 +146,10 @@ def poisson_mesh(points, normals, cameras_centre, depth: int = 8, density_quanti
     flip = np.sum(n * (np.asarray(cameras_centre) - points), axis=1) < 0
     n[flip] *= -1
     pc.normals = o3d.utility.Vector3dVector(n)
-    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=depth)
+    # One thread: Open3D's multi-threaded Poisson (PoissonRecon's OpenMP loops) crashes the process now and then
+    # with a segfault when the CPUs are saturated (isl-org/Open3D#6828, #7229); seen here in libOpen3D under the
+    # test suite. One thread is also deterministic.
+    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=depth, n_threads=1)
     dens = np.asarray(dens)
     mesh.remove_vertices_by_mask(dens < np.quantile(dens, density_quantile))
     # drop the Poisson skirt far from any point

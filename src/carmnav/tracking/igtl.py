@@ -91,7 +91,10 @@ def recv_exact(sock, n: int, started: bool, stop, body_timeout_s: float) -> byte
     while len(buf) < n:
         if stop.is_set():
             return None
-        ready, _, _ = select.select([sock], [], [], 0.2)
+        try:
+            ready, _, _ = select.select([sock], [], [], 0.2)
+        except (OSError, ValueError):  # closed under us (another thread dropped it, or the server stopped)
+            return None
         if not ready:
             if (started or buf) and time.monotonic() - t_last > body_timeout_s:
                 return None
