@@ -3,12 +3,13 @@
 Three parts (all on the benchmark's scenes of benchmarks/registration.py: the chest CT with T12 + L1, or the 1 mm
 phantom with L3; AP and lateral 512^2 views at 0.6 mm; simulated X-rays; seeded starts within 20 mm / 10 deg):
 
-1. ``--part ab`` (default): every case is registered with each configuration in turn (the same X-ray, the same
-   start, one after the other, so that both see the same machine load): wall and CPU time, attempts, renders,
-   mTRE. The first configuration is the old behaviour (restarts also after a verdict failure on the residual's
-   structure alone; the depth profile in 0.5 mm steps), the second today's defaults; both have the other changes
-   (no Jacobian computed that is not used), which do not change the path. Also the time per step of the kept run
-   (``Result.step_times_s``).
+1. ``--part ab`` (default): every case is registered with each configuration of ``--configs`` in turn (the same
+   X-ray, the same start, one after the other, so that all see the same machine load): wall and CPU time,
+   attempts, renders, mTRE, and per case the mTRE and the covariance's size against the first configuration.
+   ``before`` (the default baseline) is the defaults before the second speed pass (commit 9561e81), ``old`` those
+   before the first (commit f7c4916: also restarts after a verdict failure on the residual's structure alone, the
+   depth profile in 0.5 mm steps), ``new`` today's defaults; ``forward`` and ``no_narrow_before_depth`` are changes
+   measured and not kept. Also the time per step of the kept run (``Result.step_times_s``).
 2. ``--part cli``: ``carmnav register`` on the chest CT as a user runs it (a new process each time): without a
    cache, with ``--cache`` on an empty folder (miss: prepares and stores), and again (hit), each ``--repeats``
    times; wall times of the whole command and its registration time.
@@ -16,6 +17,7 @@ phantom with L3; AP and lateral 512^2 views at 0.6 mm; simulated X-rays; seeded 
    from the cache.
 
     NUMBA_NUM_THREADS=2 python benchmarks/registration_speed.py --scene chest --n 8
+    NUMBA_NUM_THREADS=2 python benchmarks/registration_speed.py --scene chest --n 8 --configs old new
     NUMBA_NUM_THREADS=2 python benchmarks/registration_speed.py --part cli --repeats 3
 """
 
@@ -38,8 +40,20 @@ from carmnav.drr import render  # noqa: E402
 from carmnav.registration import mtre, perturb, prepared_volume, random_offsets, register, simulate_views  # noqa: E402
 from registration import DATA, _commit, chest_scene, phantom_scene, setup  # noqa: E402
 
-OLD = {"restart_on_structure": True, "depth_profile_step_mm": 0.5}
-"""The settings before the speed work (commit f7c4916): every option that changed its default."""
+BEFORE = {"stop_on_small_rejected": False, "depth_profile_finer": True, "reuse_jacobian_at_tol": False,
+          "reuse_round_jacobian": False}
+"""The defaults before the second speed change (commit 9561e81): three more damped batches after a rejected
+Levenberg-Marquardt step however short it was; one view's coarse depth profile one level finer (as the rest of
+the depth refinement); a new Jacobian for the covariance after a last step below the tolerance, and for the first
+step of a second scatter round with the same field."""
+
+OLD = {"restart_on_structure": True, "depth_profile_step_mm": 0.5, **BEFORE}
+"""The settings before the speed work (commit f7c4916): every option that changed its default since."""
+
+CONFIGS = {"old": OLD, "before": BEFORE, "new": {},
+           "forward": {"forward_jacobian": True}, "no_narrow_before_depth": {"narrow_before_depth": False}}
+"""The settings compared by ``--configs``: the baselines, today's defaults, and two changes measured and not kept
+(docs/registration.md, Speed)."""
 
 
 def _header():
@@ -59,7 +73,7 @@ def part_ab(args):
     dv = prepared_volume(vol)
     box = np.array([pts.min(axis=0), pts.max(axis=0)])
     li = [render(dv, truth, p, method="exact") for p in projectors]
-    configs = [("old", OLD), ("new", {})]
+    configs = [(label, CONFIGS[label]) for label in args.configs]
     for _, c in configs:  # warm-up (JIT) outside the timings
         register(dv, simulate_views(dv, truth, projectors, line_integrals=li, seed=999), truth, roi=box, **c)
     offsets = random_offsets(args.n, 20.0, 10.0, seed=args.seed)
@@ -75,7 +89,8 @@ def part_ab(args):
                 r = register(dv, xr, init, roi=box, **c)
                 wall, cpu = time.perf_counter() - t, time.process_time() - cpu
                 e = mtre(r.tracker_from_ct, truth, pts)
-                res[label].append((wall, cpu, e, r.attempts, _renders(r), r.converged))
+                sd = np.nan if r.covariance_centre is None else float(np.sqrt(np.trace(r.covariance_centre[3:, 3:])))
+                res[label].append((wall, cpu, e, r.attempts, _renders(r), r.converged, sd))
                 steps[label].append(r.step_times_s)
                 if args.verbose:
                     print(f"  {nv} view(s) case {k} {label}: {wall:.2f} s (CPU {cpu:.2f} s), mTRE {e:.3f} mm, "
@@ -87,7 +102,8 @@ def part_ab(args):
                    "median_cpu_s": float(np.median(a[:, 1])), "median_mtre_mm": float(np.median(a[:, 2])),
                    "max_mtre_mm": float(a[:, 2].max()), "success_rate": float(np.mean(a[:, 2] < 1.0)),
                    "median_attempts": float(np.median(a[:, 3])), "median_renders": float(np.median(a[:, 4])),
-                   "mtre_mm": a[:, 2].tolist(), "median_step_s": st}
+                   "mtre_mm": a[:, 2].tolist(), "translation_std_mm": a[:, 6].tolist(),
+                   "converged": a[:, 5].astype(bool).tolist(), "median_step_s": st}
             rows.append(row)
     print(f"\n{'scene':<22} {'views':>5} {'config':>6} {'n':>3} {'wall':>8} {'CPU':>8} {'attempts':>8} "
           f"{'renders':>8} {'success':>7} {'median mTRE':>11} {'max mTRE':>9}")
@@ -95,6 +111,20 @@ def part_ab(args):
         print(f"{r['scene']:<22} {r['views']:>5} {r['config']:>6} {r['n']:>3} {r['median_wall_s']:>7.2f}s "
               f"{r['median_cpu_s']:>7.2f}s {r['median_attempts']:>8.1f} {r['median_renders']:>8.0f} "
               f"{r['success_rate']:>7.0%} {r['median_mtre_mm']:>8.3f} mm {r['max_mtre_mm']:>6.3f} mm")
+    if len(configs) >= 2:
+        a, b = configs[0][0], configs[-1][0]
+        print(f"\nper case mTRE (mm), {a} -> {b}:")
+        for nv in args.views:
+            ra = [r for r in rows if r["views"] == nv and r["config"] == a][0]
+            rb = [r for r in rows if r["views"] == nv and r["config"] == b][0]
+            d = np.subtract(rb["mtre_mm"], ra["mtre_mm"])
+            print(f"  {nv} view(s): " + ", ".join(f"{x:.3f} -> {y:.3f}" for x, y in zip(ra["mtre_mm"], rb["mtre_mm"],
+                                                                                     strict=True))
+                  + f"; change median {np.median(d):+.4f}, largest {d[np.argmax(np.abs(d))]:+.4f} mm")
+            q = np.divide(rb["translation_std_mm"], ra["translation_std_mm"])
+            print(f"    covariance (RMS translation std at the target centre), {b} / {a}: median "
+                  f"{np.nanmedian(q):.4f}, range {np.nanmin(q):.4f}-{np.nanmax(q):.4f}; same verdict in every case: "
+                  f"{ra['converged'] == rb['converged']}")
     print("\nmedian time per step of the kept run (s):")
     for r in rows:
         steps = ", ".join(f"{k} {v:.2f}" for k, v in r["median_step_s"].items())
@@ -188,6 +218,8 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--configs", nargs="+", choices=sorted(CONFIGS), default=["before", "new"],
+                    help="settings to compare on each case, the baseline first (default: before new)")
     args = ap.parse_args()
     if args.scene == "chest" and not (DATA / "ct.nii.gz").exists():
         print(f"chest CT not found at {DATA}; nothing measured")

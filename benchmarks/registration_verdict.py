@@ -214,12 +214,18 @@ def main():
             k = float(np.quantile(m2, 0.95) / CHI2_3_95)
             print(f"  {nv} view(s): COVARIANCE_SCALE[{nv}] = {k:.3g} (std x {np.sqrt(k):.2f}; from {len(good)} "
                   f"cases; median squared distance {np.median(m2):.3g}); in the code: {reg.COVARIANCE_SCALE.get(nv)}")
+            st = np.array([d["verdict_stats"]["structure"] for d in good])
+            print(f"  {nv} view(s): residual structure of those cases {st.min():.3g}-{st.max():.3g}: "
+                  f"COVARIANCE_STRUCTURE_MAX[{nv}] = 1.5 x {st.max():.3g} = {1.5 * st.max():.3g} (the calibration's "
+                  f"domain); in the code: {reg.COVARIANCE_STRUCTURE_MAX.get(nv)}")
     if not args.skip_validation:
         print(f"\nvalidation seeds {args.val_seeds} ({args.val_n} cases per view count; full register, "
               f"the code's constants: SIMILARITY_THRESHOLD_GC {reg.SIMILARITY_THRESHOLD_GC}, STRUCTURE_MAX "
               f"{reg.STRUCTURE_MAX}, COVARIANCE_SCALE {reg.COVARIANCE_SCALE})")
         code = f"g{reg.SIMILARITY_THRESHOLD_GC}-f{reg.STRUCTURE_MAX}-c{reg.COVARIANCE_SCALE.get(1)}-" \
-               f"{reg.COVARIANCE_SCALE.get(2)}"
+               f"{reg.COVARIANCE_SCALE.get(2)}-smax{reg.COVARIANCE_STRUCTURE_MAX.get(1)}-" \
+               f"{reg.COVARIANCE_STRUCTURE_MAX.get(2)}-" \
+               f"s{reg.RegistrationSettings().capture_starts}"
         print(f"{'views':<8} {'starts':<14} {'n':>3} {'success<1mm':>11} {'median mTRE':>11} {'median t':>8} "
               f"{'attempts':>8} {'right':>5} {'false fail':>10} {'wrong':>5} {'false succ':>10} {'coverage 95%':>13}")
         for nv in args.views:
@@ -240,13 +246,14 @@ def _row(nv, rng, sub):
     if not sub:
         return
     ff, nr, fs, nw = rates(sub, called)
-    cal = [d for d in sub if called(d) and d["covariance_centre"] is not None]
+    # coverage over the cases whose covariance says it is calibrated (converged, within the calibration's domain)
+    conv = [d for d in sub if called(d) and d["covariance_centre"] is not None]
+    cal = [d for d in conv if d["covariance_calibrated"]]
     inside = sum(mahalanobis_t(d, d["covariance_scale"]) <= CHI2_3_95 for d in cal)
-    n_cal = sum(d["covariance_calibrated"] for d in cal)
     lo, hi = _binomial_ci(inside, len(cal))
     mt = np.array([d["final_mtre_mm"] for d in sub])
     cov = (f"{inside}/{len(cal)} {inside / len(cal):.0%} [{lo:.0%},{hi:.0%}]" if cal else "-") + \
-        ("" if n_cal == len(cal) else f" ({n_cal} calibrated)")
+        ("" if len(cal) == len(conv) else f" ({len(conv) - len(cal)} converged not calibrated)")
     print(f"{'AP' if nv == 1 else 'biplane':<8} {rng:<14} {len(sub):>3} {np.mean(mt < 1.0):>11.0%} "
           f"{np.median(mt):>8.3f} mm {np.median([d['register_time_s'] for d in sub]):>6.2f} s "
           f"{np.mean([d['attempts'] for d in sub]):>8.2f} {nr:>5} {ff:>10.1%} {nw:>5} {fs:>10.1%} {cov}")

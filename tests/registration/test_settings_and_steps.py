@@ -39,7 +39,7 @@ def test_settings_are_frozen_and_carry_the_named_thresholds():
         assert doc is not None, name
         assert re.search(r"commit\s+[0-9a-f]{7}", doc.group(1)) and ("case" in doc.group(1)), name
     # The tuned ones name the script and the seeds that chose them.
-    for name in ("SIMILARITY_THRESHOLD_GC", "STRUCTURE_MAX", "COVARIANCE_SCALE"):
+    for name in ("SIMILARITY_THRESHOLD_GC", "STRUCTURE_MAX", "COVARIANCE_SCALE", "COVARIANCE_STRUCTURE_MAX"):
         doc = re.search(rf'^{name} = .*?\n"""(.*?)"""', src, re.S | re.M)
         assert doc is not None and "registration_verdict.py" in doc.group(1) and "seeds" in doc.group(1), name
     with pytest.raises(TypeError, match="unexpected keyword"):
@@ -104,7 +104,7 @@ def test_verdict_from_the_final_values(problem):
 
 
 def test_verdict_flags_a_structured_residual_and_calibration_applies_only_to_its_kind(problem):
-    from carmnav.registration._register import COVARIANCE_SCALE, _covariance_scale
+    from carmnav.registration._register import COVARIANCE_SCALE, COVARIANCE_STRUCTURE_MAX, _covariance_scale
 
     pb = problem
     beam = pb.views[0].projector.beam_direction
@@ -119,6 +119,11 @@ def test_verdict_flags_a_structured_residual_and_calibration_applies_only_to_its
     assert ok.converged and not bad.converged and bad.low_similarity
     assert "residual is structured" in bad.message and "27" in bad.message
     k = COVARIANCE_SCALE.get(1)
-    assert _covariance_scale(pb, ok, None) == k  # gc, scatter, no mask, converged, reliable depth
-    assert _covariance_scale(pb, bad, None) is None  # not converged: no calibration claimed
-    assert _covariance_scale(pb, ok, np.ones(3, bool)) is None  # a mask: not the calibrated kind
+    f_max = COVARIANCE_STRUCTURE_MAX[1]
+    assert _covariance_scale(pb, ok, None, 0.9 * f_max) == k  # gc, scatter, no mask, converged, reliable depth
+    assert _covariance_scale(pb, bad, None, 0.9 * f_max) is None  # not converged: no calibration claimed
+    assert _covariance_scale(pb, ok, np.ones(3, bool), 0.9 * f_max) is None  # a mask: not the calibrated kind
+    # a residual more structured than any calibration case: outside the calibration's domain
+    assert _covariance_scale(pb, ok, None, 1.1 * f_max) is None
+    assert _covariance_scale(pb, ok, None, float("nan")) is None
+    assert _covariance_scale(pb, ok, None, None) is None  # no structure statistic (a metric without a pixel layout)

@@ -37,7 +37,8 @@ def test_levenberg_marquardt_final_jacobian_only_when_asked():
 
 def test_structure_only_failure_is_not_restarted_unless_asked(scene):
     xr, init = scene.xrays, scene.truth  # biplane from the true pose: a right pose
-    kw = {"roi": scene.roi, "restarts": 1, "global_generations": 3, "ncc_threshold": 0.5, "fine_px": 64}
+    kw = {"roi": scene.roi, "restarts": 1, "global_generations": 3, "ncc_threshold": 0.5, "fine_px": 64,
+          "capture_starts": 0}
     strict = register(scene.phantom.volume, xr, init, structure_max=0.5, similarity_threshold=0.5, **kw)
     # (structure_max 0.5: every residual is "structured"; the other thresholds low, so that only this test fails)
     assert not strict.converged and strict.structure_only and "structured" in strict.message
@@ -47,6 +48,9 @@ def test_structure_only_failure_is_not_restarted_unless_asked(scene):
     assert asked.attempts == 3 and not asked.converged  # 1 + the local-only run + 1 restart
     low = register(scene.phantom.volume, xr, init, similarity_threshold=0.9999, **kw)
     assert low.attempts == 3 and not low.structure_only and "below the threshold" in low.message
+    # with the capture range's candidate starts: they come first, each a run, before the other two
+    cap = register(scene.phantom.volume, xr, init, similarity_threshold=0.9999, **{**kw, "capture_starts": 2})
+    assert cap.attempts == 5 and len(cap.attempt_times_s) == 5 and not cap.converged
     for r in (strict, asked, low):
         st = r.step_times_s
         assert {"views", "global", "level_0_local", "covariance", "verdict"} <= set(st)

@@ -31,6 +31,7 @@ from carmnav.registration._pose import cov_about_origin, offset_params, perturb
 from carmnav.registration._register import (
     AT_BOUND_FRACTION,
     COVARIANCE_SCALE,
+    COVARIANCE_STRUCTURE_MAX,
     DEPTH_STD_MAX_MM,
     NCC_THRESHOLD,
     NCC_THRESHOLD_MASKED,
@@ -49,6 +50,7 @@ from carmnav.registration._views import View, as_views
 __all__ = [
     "AT_BOUND_FRACTION",
     "COVARIANCE_SCALE",
+    "COVARIANCE_STRUCTURE_MAX",
     "DEPTH_STD_MAX_MM",
     "METRICS",
     "NCC_THRESHOLD",

@@ -18,30 +18,59 @@ def _stencil(x: np.ndarray, h) -> np.ndarray:
     return np.concatenate([x[None], (x + e[:, None, :] * np.array([1, -1])[None, :, None]).reshape(2 * n, n)])
 
 
-def fd_jacobian(residual, x: np.ndarray, h):
-    """Residual r (N,) at x and its Jacobian J (N, 6) by central differences (one batch of 13 evaluations); h a
-    scalar or (6,) steps."""
+def fd_jacobian(residual, x: np.ndarray, h, *, forward: bool = False, r0=None):
+    """Residual r (N,) at x and its Jacobian J (N, n) by finite differences; h a scalar or (n,) steps.
+
+    Central differences (one batch of 2n + 1 evaluations: 13 for the 6 pose parameters; error O(h^2)) by default;
+    ``forward``: (r(x + h_i e_i) - r(x)) / h_i, one batch of n evaluations when the residual ``r0`` at x is given
+    (else n + 1; error O(h))."""
     h = np.broadcast_to(np.asarray(h, dtype=float), (len(x),))
-    r = residual(_stencil(x, h))
-    return r[0], ((r[1::2] - r[2::2]) / (2 * h[:, None])).T
+    if not forward:
+        r = residual(_stencil(x, h))
+        return r[0], ((r[1::2] - r[2::2]) / (2 * h[:, None])).T
+    xs = x[None] + np.diag(h)
+    if r0 is None:
+        r = residual(np.concatenate([x[None], xs]))
+        r0, rf = r[0], r[1:]
+    else:
+        rf = residual(xs)
+    return r0, ((rf - r0[None]) / h[:, None]).T
 
 
 def levenberg_marquardt(residual, x0, *, h, lower, upper, max_iterations: int = 20, tol: float = 0.02,
-                        trace=None, label: str = "lm", final_jacobian: bool = True):
-    """Minimise 0.5 |residual(x)|^2 from x0 (6,) inside [lower, upper] (6,) each.
+                        trace=None, label: str = "lm", final_jacobian: bool = True, forward: bool = False,
+                        stop_on_small_rejected: bool = False, reuse_jacobian_at_tol: bool = False, jac0=None):
+    """Minimise 0.5 |residual(x)|^2 from x0 (n,) inside [lower, upper] (n,) each.
 
-    Each iteration: one batch of 13 evaluations for r and J (central differences, step h), then three damped
-    Gauss-Newton steps (damping lambda/10, lambda, 10 lambda) in one batch; the best one that lowers the cost is
-    taken. Stops when the step is below ``tol`` (scaled units, mm) or nothing lowers the cost at high damping.
+    Each iteration: one batch for r and J (finite differences, step h), then three damped Gauss-Newton steps
+    (damping lambda/10, lambda, 10 lambda) in one batch; the best one that lowers the cost is taken. Stops when
+    the step taken is below ``tol`` (scaled units, mm) or nothing lowers the cost at high damping.
+
+    forward : the Jacobians of the iterations by forward differences (n evaluations, the residual at x being known
+        from the accepted step) instead of central ones (2n + 1); the Jacobian returned for the covariance is
+        always a central one.
+    stop_on_small_rejected : also stop when no step lowers the cost and the least damped one is below ``tol``
+        (the optimum is within the tolerance: more damping only tries shorter steps).
+    reuse_jacobian_at_tol : when the loop ends on an accepted step below ``tol``, return the (central) Jacobian
+        the step was computed with, at the previous iterate less than ``tol`` away, instead of computing one at x
+        (2n + 1 evaluations); the residual returned is still the one at x.
+    jac0 : an approximate Jacobian at x0 (e.g. the previous round's at the same point, before the residual's model
+        changed a little) to take the first steps with instead of a new one; at the first rejected step a new
+        Jacobian replaces it, and it is never returned as the final one.
 
     Returns (x, cost, iterations, (J, r) at x for the covariance). The Jacobian at the final x is computed only
-    when it is not known yet (after a last accepted step) and ``final_jacobian`` asks for it; else J is None
-    (r is always the residual at x).
+    when it is not known yet (after a last accepted step, or a forward one) and ``final_jacobian`` asks for it;
+    else J is None (r is always the residual at x).
     """
     x = np.asarray(x0, dtype=float).copy()
     lam = 1e-2
     it = 0
-    r, jac = fd_jacobian(residual, x, h)
+    if jac0 is None:
+        r, jac = fd_jacobian(residual, x, h, forward=forward)
+        central = not forward
+    else:
+        r, jac, central = residual(x[None])[0], np.asarray(jac0, dtype=float), False
+    approx = jac0 is not None  # jac is jac0 (not computed at x for this residual)
     cost = 0.5 * float(r @ r)
     for it in range(1, max_iterations + 1):
         g = jac.T @ r
@@ -64,18 +93,31 @@ def levenberg_marquardt(residual, x0, *, h, lower, upper, max_iterations: int = 
             step = float(np.linalg.norm(cand[k] - x))
             x = cand[k]
             cost = float(costs[k])
+            jac_prev = jac
             r, jac = rc[k], None  # the Jacobian at the new x is not known yet
             lam = max((lam * 0.1, lam, lam * 10.0)[k] * 0.5, 1e-6)
+            if step < tol and reuse_jacobian_at_tol and central:
+                jac = jac_prev
+                break
             if step < tol or it == max_iterations:
                 break
-            r, jac = fd_jacobian(residual, x, h)
+            r, jac = fd_jacobian(residual, x, h, forward=forward, r0=r)
+            central, approx = not forward, False
             cost = 0.5 * float(r @ r)
         else:
+            if approx:  # the approximate Jacobian gave no descent: a real one at x, and the same damping again
+                r, jac = fd_jacobian(residual, x, h, forward=forward, r0=r)
+                central, approx = not forward, False
+                continue
+            if stop_on_small_rejected and float(np.linalg.norm(cand[0] - x)) < tol:
+                break
             lam *= 100.0
             if lam > 1e4:
                 break
-    if jac is None and final_jacobian:
+    if final_jacobian and (jac is None or not central):
         r, jac = fd_jacobian(residual, x, h)
+    elif not central:
+        jac = None
     return x, 0.5 * float(r @ r), it, (jac, r)
 
 

@@ -42,7 +42,7 @@ from carmnav.registration._views import as_views, crop_view, quantisation, view_
 
 __all__ = ["Result", "RegistrationSettings", "register", "register_once", "target_points", "prepared_volume",
            "SIMILARITY_THRESHOLD_GC", "DEPTH_STD_MAX_MM", "AT_BOUND_FRACTION", "NCC_THRESHOLD",
-           "NCC_THRESHOLD_MASKED", "STRUCTURE_MAX", "COVARIANCE_SCALE"]
+           "NCC_THRESHOLD_MASKED", "STRUCTURE_MAX", "COVARIANCE_SCALE", "COVARIANCE_STRUCTURE_MAX"]
 
 # --- thresholds (issue 10 re-validates them on held-out cases) --------------------------------------------------
 SIMILARITY_THRESHOLD_GC = 0.83
@@ -79,14 +79,26 @@ cases (0 of 50 right poses called failures, 0 of 16 wrong ones converged). On th
 cases per view count of seed 201) right poses have F 10-56: with 27 half of the one-view and all of the biplane
 ones were called failures, so the test only ever failed right poses there."""
 
-COVARIANCE_SCALE = {1: 53.5, 2: 3.01}
+COVARIANCE_SCALE = {1: 46.9, 2: 3.08}
 """Calibration of the covariance per number of views: the factor on the noise-model covariance (Gauss-Newton times
 F) whose 95 % ellipsoid of the target-centre translation held on 95 % of the right, passing tuning cases of
-benchmarks/registration_verdict.py (at commit 766029c plus this change; tuning seeds 101 and 102, the cases of
+benchmarks/registration_verdict.py (rerun at commit 9561e81; tuning seeds 101 and 102, the cases of
 :data:`SIMILARITY_THRESHOLD_GC`): the 95th percentile of the squared Mahalanobis distance over the chi-square(3)
-quantile 7.81, from 19 single-view and 17 biplane cases. One view: 53.5 (std x 7.3), because its error is a
-systematic depth offset (-0.57 to -1.33 mm on every tuning case) that the noise model does not contain; biplane:
-3.01 (std x 1.7). Applied only where it was calibrated (:func:`_covariance_scale`); validation on seeds 201, 202."""
+quantile 7.81, from 19 single-view and 16 biplane cases (53.5 and 3.01 at commit 766029c, before the depth
+profile's and the structure test's changes). One view: 46.9 (std x 6.8), because its error is a systematic depth
+offset (-0.5 to -1.5 mm on the tuning cases) that the noise model does not contain; biplane: 3.08 (std x 1.75).
+Applied only where it was calibrated (:func:`_covariance_scale`, with :data:`COVARIANCE_STRUCTURE_MAX`); validation on
+seeds 201, 202."""
+
+COVARIANCE_STRUCTURE_MAX = {1: 7.9, 2: 22.4}
+"""The calibration's domain: 1.5 x the largest residual structure (``Result.verdict_stats["structure"]``, the sum
+of the final residual's autocorrelation coefficients at the verdict's level, as for :data:`STRUCTURE_MAX`) of the
+cases :data:`COVARIANCE_SCALE` was computed from (5.27 for one view, 14.93 for biplane; the same tuning run of
+benchmarks/registration_verdict.py, seeds 101 and 102, which prints them). A run whose residual is more structured
+than that (other anatomy, another detector, a planning CT further from the patient) is not called calibrated: on
+the chest CT (structure 9.8-34 one view, 31-56 biplane) the phantom's factors covered none of the errors
+(benchmarks/README_registration.md). The 1.5 leaves room for the spread between cases of one scene; it was set
+knowing the chest CT's range from the previous validation."""
 
 NCC_THRESHOLD = 0.9
 """Default ``ncc_threshold`` (every view's final NCC must reach it) without a mask."""
@@ -126,15 +138,38 @@ class RegistrationSettings:
         (0: off). ``depth_std_max_mm``: the threshold of ``Result.depth_reliable`` (:data:`DEPTH_STD_MAX_MM`).
     depth_margin_mm : the detector margin of the depth refinement's window about the target at the refined pose,
         mm (None: the crop of ``margin_mm`` made at the initial pose).
+    depth_profile_finer : the coarse depth profile one level finer too, as the rest of the depth refinement (False:
+        at the finest Levenberg-Marquardt level, a quarter of the pixels and a coarser volume level).
     depth_profile_step_mm : the step of that coarse depth profile, mm (the fine one is +-1.5 mm in 0.25 mm steps
         about its best point, so any step up to 1.5 mm finds the same minimum).
     tol_px, coarse_tol_px : Levenberg-Marquardt stops when a step moves less than this (pixels at the target of
         that level) at the finest level, and at the coarser levels (where the next level refines anyway).
     coarse_scatter_rounds, fine_scatter_rounds : (scatter fit, optimisation) rounds with the wide field at the
         coarser levels and at the finest (before its narrow round).
+    capture_starts : when :func:`register`'s first run fails its verdict, up to this many runs from the candidate
+        starts of :func:`carmnav.registration._capture.start_candidates` (the target's DRR searched over the X-rays'
+        shifts and five turns; one vertebra off, the usual wrong optimum, is a shift), before the other restarts;
+        0: none.
     restart_on_structure : :func:`register` restarts also when the verdict fails on the residual's structure alone
         (similarity, NCC and bounds passing). Off by default: on every benchmark case such a pose was right
         (docs/registration.md, "Speed"), and a restart only found it again, at the cost of a whole run.
+    forward_jacobian : the Jacobians of the Levenberg-Marquardt iterations by forward differences (6 renders per
+        view, the residual at the point being known, instead of 13 for central ones) where no parameter is one
+        view's depth: two or more views, and one view's coarse levels (depth held fixed there); one view's 6-DoF
+        stages (finest level, depth refinement) keep central ones, since depth's long step (it shows only as
+        magnification) makes a forward difference's O(h) error a depth bias. The Jacobian the covariance takes is
+        central either way (docs/registration.md, "Speed").
+    reuse_jacobian_at_tol : when a Levenberg-Marquardt run ends on an accepted step below the tolerance, the
+        covariance takes the central Jacobian that step was computed with (at a point less than ``tol_px`` pixels
+        away) instead of rendering a new one there (13 renders per view); the pose is the same either way.
+    reuse_round_jacobian : a second scatter round with the same wide field starts its Levenberg-Marquardt run from
+        the previous round's Jacobian at that point instead of 13 new renders per view (a new one is made at its
+        first rejected step; the covariance never takes it).
+    narrow_before_depth : one view with the depth refinement: run the finest level's narrow scatter round before it
+        (default). False skips it (the depth refinement fits its own narrow field one level finer): fewer renders,
+        but on the chest CT the depth refinement then ended up to 0.1 mm worse (docs/registration.md, "Speed").
+    stop_on_small_rejected : Levenberg-Marquardt also stops when no damped step lowers the cost and the least
+        damped one is below the tolerance (instead of trying three more, shorter, batches).
     seed : CMA-ES seed (the result is deterministic for a given seed).
     """
 
@@ -166,6 +201,13 @@ class RegistrationSettings:
     coarse_scatter_rounds: int = 2
     fine_scatter_rounds: int = 2
     restart_on_structure: bool = False
+    capture_starts: int = 3
+    forward_jacobian: bool = False
+    stop_on_small_rejected: bool = True
+    reuse_jacobian_at_tol: bool = True
+    reuse_round_jacobian: bool = False
+    narrow_before_depth: bool = True
+    depth_profile_finer: bool = False
     seed: int = 0
 
 
@@ -202,10 +244,11 @@ class Result:
     covariance_centre : the same about ``centre_tracker`` (the target centre, tracker frame, mm): rotation and
         translation decoupled there.
     covariance_calibrated : True when :data:`COVARIANCE_SCALE` holds a calibration for this many views and the
-        run is of the kind it was calibrated on (gradient correlation, scatter field, no mask, converged): the
-        covariances are then the noise-model estimate times ``covariance_scale``, whose 95 % ellipsoid held on the
-        validation seeds of benchmarks/registration_verdict.py (the phantom scene: it did not cover the chest CT's
-        errors, so True means calibrated on that benchmark, not for any anatomy). False otherwise
+        run is of the kind it was calibrated on (gradient correlation, scatter field, no mask, converged, a final
+        residual no more structured than the calibration's, :data:`COVARIANCE_STRUCTURE_MAX`):
+        the covariances are then the noise-model estimate times ``covariance_scale``, whose 95 % ellipsoid held on
+        the validation seeds of benchmarks/registration_verdict.py (the phantom scene; the chest CT's residuals lie
+        outside the domain, and there the factors did not cover the errors). False otherwise
         (``covariance_scale`` 1: the noise-model estimate, not a confidence region). ``depth_std_mm`` is always
         from the noise-model estimate.
     verdict_stats : the verdict's statistics: ``similarity``, ``structure`` (F of the final residual at the
@@ -329,6 +372,7 @@ class _Stage:
         self.scale = np.r_[np.full(3, 1.0 / radius), np.ones(3)]  # x = s * scale
         self.renders = 0
         self.scatter = [None] * len(views)
+        self._recent: list = []  # the last batches rendered: (s (B, 6), per view (B, rows, cols) line integrals)
 
     def fit_scatter(self, s: np.ndarray, sigma_mm: float = 30.0) -> list:
         """Per view, a smooth scatter field S (rows, cols), a fraction of the unattenuated reading, such that the
@@ -361,9 +405,7 @@ class _Stage:
     def drrs(self, s: np.ndarray) -> list[np.ndarray]:
         """Per view, the (B, rows, cols) DRRs at parameters s (B, 6) through the scatter field. ``method="fast"``
         is the exact path in column runs (the simulator's line integrals, to rounding), not an interpolating one."""
-        poses = self.poses(s)
-        self.renders += len(poses) * len(self.views)
-        out = [render(self.vol, poses, v.projector, method="fast") for v in self.views]
+        out = self._render(np.atleast_2d(np.asarray(s, dtype=float)))
         res = []
         for d, q in zip(out, self.scatter, strict=True):
             if q is None:
@@ -372,6 +414,21 @@ class _Stage:
                 e = np.exp(-d.astype(np.float64))
                 res.append(-np.log(np.maximum(e + q[None], 0.5 * e)))
         return res
+
+    def _render(self, s: np.ndarray) -> list[np.ndarray]:
+        """Per view, the (B, rows, cols) line integrals at parameters s (B, 6). A single pose rendered in one of the
+        last two batches (the accepted step, a Jacobian's centre) is taken from it: the renderer is deterministic,
+        so the image is the same, without the render."""
+        if len(s) == 1:
+            for s_b, out_b in self._recent:
+                hit = np.flatnonzero(np.all(s_b == s[0], axis=1))
+                if hit.size:
+                    return [o[hit[0]:hit[0] + 1] for o in out_b]
+        poses = self.poses(s)
+        self.renders += len(poses) * len(self.views)
+        out = [render(self.vol, poses, v.projector, method="fast") for v in self.views]
+        self._recent = [*self._recent[-1:], (s.copy(), out)]
+        return out
 
     def residual(self, s: np.ndarray) -> np.ndarray:
         w = 1.0 / np.sqrt(len(self.views))
@@ -419,8 +476,10 @@ def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, 
     One run of the pipeline (see :func:`register_once` for the arguments and :class:`RegistrationSettings` for
     every option, given as ``settings=`` or keyword options); when its verdict fails on the similarity or the NCC
     (or, with ``restart_on_structure``, on the residual's structure alone) or (one view) its depth is flagged
-    unreliable, one run without the global stage (local descent from the start), then up to ``restarts`` more runs
-    with another CMA-ES seed and a 1.5x wider global step, until one passes; the best by similarity is kept
+    unreliable, up to ``capture_starts`` runs from the candidate starts of a search of the target's image over
+    shifts and turns (:mod:`carmnav.registration._capture`), then one run without the global stage (local descent
+    from the start), then up to ``restarts`` more runs with another CMA-ES seed and a 1.5x wider global step, until
+    one passes; the best by similarity is kept
     (``Result.attempts`` counts the runs, ``Result.attempt_times_s`` their times; ``time_s`` is the total).
     """
     t0 = time.perf_counter()
@@ -428,9 +487,8 @@ def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, 
 
     times: list = []
 
-    def once(run_settings):
-        r = register_once(volume, xrays, initial_tracker_from_ct, roi=roi, mask=mask, labels=labels,
-                          settings=run_settings)
+    def once(run_settings, start=initial_tracker_from_ct):
+        r = register_once(volume, xrays, start, roi=roi, mask=mask, labels=labels, settings=run_settings)
         times.append(r.time_s)
         return r
 
@@ -444,6 +502,18 @@ def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, 
 
     best = once(s)
     attempts = 1
+    if poor(best) and restarts > 0 and s.capture_starts > 0:
+        # Starts from a search of the target's image over shifts and turns (the wider capture range): a wrong first
+        # run is usually one vertebra off or turned, which no local restart leaves.
+        starts, inside_box = _capture_starts(volume, xrays, initial_tracker_from_ct, roi, mask, labels, s)
+        for start in starts:
+            res = once(s, start)
+            attempts += 1
+            # a run from a candidate start has its own search box: its result must lie in the one asked for
+            if inside_box(res.tracker_from_ct) and res.similarity > best.similarity:
+                best = res
+            if not poor(best):
+                break
     if poor(best) and restarts > 0 and s.global_search:
         # First a local-only run: from a start that is already close the global stage can jump to a wrong optimum.
         res = once(dataclasses.replace(s, global_search=False))
@@ -461,6 +531,31 @@ def register(volume, xrays, initial_tracker_from_ct=None, *, restarts: int = 2, 
     best.attempt_times_s = times
     best.time_s = time.perf_counter() - t0
     return best
+
+
+def _capture_starts(volume, xrays, initial_tracker_from_ct, roi, mask, labels, s: RegistrationSettings):
+    """The candidate starts (tracker_from_ct) of :func:`carmnav.registration._capture.start_candidates` about the
+    initial pose, searched within :data:`AT_BOUND_FRACTION` of the search box (``max_translation_mm``, and turns
+    up to ``max_rotation_deg``), and a test of whether a pose lies there (the bound :func:`register_once` applies,
+    about the initial pose). Returns (starts, inside_box)."""
+    from carmnav.registration._capture import TURNS_RAD, start_candidates
+
+    views = as_views(xrays)
+    init = np.eye(4) if initial_tracker_from_ct is None else check_rigid(
+        np.asarray(initial_tracker_from_ct, dtype=float), "initial tracker_from_ct")
+    dv = prepared_volume(volume, mask, labels, s.hu_threshold)
+    p_ct = target_points(dv, roi)
+    box_ct = _box_corners(p_ct.min(axis=0), p_ct.max(axis=0))
+    centre = apply(init, p_ct.mean(axis=0)[None])[0]
+    limit = AT_BOUND_FRACTION * np.r_[np.full(3, np.deg2rad(s.max_rotation_deg)), np.full(3, s.max_translation_mm)]
+
+    def inside_box(pose) -> bool:
+        return bool(np.all(np.abs(offset_params(pose, init, centre)) <= limit))
+
+    turns = tuple(t for t in TURNS_RAD if abs(t) <= limit[0])
+    cands = start_candidates(dv, [(v.image, v.projector) for v in views], init, box_ct, n=int(s.capture_starts),
+                             max_translation_mm=float(limit[3]), turns_rad=turns)
+    return [c for c, _ in cands], inside_box
 
 
 def register_once(volume, xrays, initial_tracker_from_ct=None, *, roi=None, mask=None, labels=None,
@@ -519,7 +614,7 @@ def register_once(volume, xrays, initial_tracker_from_ct=None, *, roi=None, mask
     structure = _structure(pb, final)
     v = _verdict(pb, pose, sim, ncc_views, final.at_bound, cov_c, final.depth, structure)
     clock.lap("verdict")
-    scale = _covariance_scale(pb, v, mask)
+    scale = _covariance_scale(pb, v, mask, structure)
     if scale is not None and cov_c is not None:
         cov_c, cov_o = cov_c * scale, cov_o * scale
     stats = {"similarity": sim, "structure": structure, "ncc_min": float(np.min(ncc_views)),
@@ -755,7 +850,10 @@ def _local_stage(pb: _Problem, lvl: _LevelSetup, z: np.ndarray, trace: list) -> 
     finest = k == pb.n_stages - 1
     rounds = max(1, int(s.fine_scatter_rounds if finest else s.coarse_scatter_rounds))
     sigmas = [s.scatter_sigma_mm] * rounds if s.scatter else [None]
-    if s.scatter and finest and s.scatter_sigma_fine_mm:
+    # One view's depth refinement fits its own narrow field one level finer; the narrow round here still helps it.
+    depth_follows = len(pb.views) == 1 and s.depth_search_mm > 0 and not s.narrow_before_depth
+    narrow = bool(s.scatter and finest and s.scatter_sigma_fine_mm and not depth_follows)
+    if narrow:
         sigmas.append(s.scatter_sigma_fine_mm)
     # The last (Jacobian, residual) is needed only where the covariance takes it: the finest level, unless one
     # view's depth refinement makes its own (then no Levenberg-Marquardt run here ends with a spare Jacobian).
@@ -763,23 +861,30 @@ def _local_stage(pb: _Problem, lvl: _LevelSetup, z: np.ndarray, trace: list) -> 
     tol = (s.tol_px if finest else s.coarse_tol_px) * lvl.px
     for i, sig in enumerate(sigmas):
         z_before, last_before = z, last
+        # A second round with the same (wide) field starts from the last round's Jacobian at this point (the field
+        # refitted there changes it little); a new one is made at its first rejected step.
+        jac0 = last[0] if (s.reuse_round_jacobian and i > 0 and sig == sigmas[i - 1] and last is not None
+                           and last[0] is not None) else None
         if sig is not None and not (i == 0 and sig == lvl.scatter_sigma and not np.any(z)):  # _level fitted it
             st.fit_scatter(lvl.lift(z)[0], sigma_mm=sig)
         if metric.has_residual:
             z, c, n_it, last = levenberg_marquardt(lambda z: st.residual(lvl.lift(z)), z, h=lvl.h_z, lower=-inf,
                                                    upper=inf, max_iterations=s.max_iterations, tol=tol,
-                                                   trace=stage_trace, final_jacobian=need_last)
+                                                   trace=stage_trace, final_jacobian=need_last,
+                                                   forward=s.forward_jacobian and (len(pb.views) > 1 or m < 6),
+                                                   stop_on_small_rejected=s.stop_on_small_rejected,
+                                                   reuse_jacobian_at_tol=s.reuse_jacobian_at_tol, jac0=jac0)
         else:
             z, c, n_it = lbfgs(lambda z: st.cost(lvl.lift(z)), z, h=lvl.h_z, lower=-inf, upper=inf,
                                max_iterations=2 * s.max_iterations, trace=stage_trace)
             last = None
         it += n_it
-        if sig is not None and sig == s.scatter_sigma_fine_mm and len(sigmas) == 3:
+        if narrow and i == len(sigmas) - 1:
             pa, pb_ = st.poses(np.concatenate([lvl.lift(z_before), lvl.lift(z)]))
             moved = np.linalg.norm(apply(pa, pb.box_ct) - apply(pb_, pb.box_ct), axis=1).max()
             if moved > s.refine_max_mm:
                 z, last = z_before, last_before
-    if len(sigmas) == 3:
+    if narrow:
         # The verdict is judged with the wide field: a narrow one also explains part of a misregistration.
         st.fit_scatter(lvl.lift(z)[0], sigma_mm=s.scatter_sigma_mm)
         c = float(st.cost(lvl.lift(z))[0])
@@ -821,10 +926,13 @@ def _depth_refinement(pb: _Problem, pose: np.ndarray, final: _Final, h: np.ndarr
     crops = pb.crops
     if s.depth_margin_mm is not None:  # a tighter window about the target at the current pose
         box_tr = apply(pose, pb.box_ct)
-        crops = [crop_view(v, box_tr, s.depth_margin_mm, 2 ** max(vls)) for v in pb.views]
+        crops = [crop_view(v, box_tr, s.depth_margin_mm, 2 ** max(f for _, f in pb.pyramid)) for v in pb.views]
     pose, depth = _depth_search(crops, vls, pb.dv, metric, pose, pb.centre_ct, pb.radius,
                                 s.scatter_sigma_fine_mm if s.scatter else None, s.depth_search_mm,
-                                np.maximum(0.5 * h, 0.1), s.depth_refine_iterations, s.depth_profile_step_mm)
+                                np.maximum(0.5 * h, 0.1), s.depth_refine_iterations, s.depth_profile_step_mm,
+                                lm_options={"stop_on_small_rejected": s.stop_on_small_rejected,
+                                            "reuse_jacobian_at_tol": s.reuse_jacobian_at_tol},
+                                coarse_vls=None if s.depth_profile_finer else [f for _, f in pb.pyramid])
     st = _Stage(final.stage.views, pb.dv, final.stage.vol_level, metric, pose, pb.centre_at(pose), pb.radius)
     if s.scatter:
         st.fit_scatter(np.zeros(6), sigma_mm=s.scatter_sigma_mm)
@@ -956,12 +1064,15 @@ def _structure(pb: _Problem, final: _Final) -> float | None:
     return float(residual_autocorrelation_factor(pb.metric, final.stage.views, r))
 
 
-def _covariance_scale(pb: _Problem, v: _Verdict, mask) -> float | None:
+def _covariance_scale(pb: _Problem, v: _Verdict, mask, structure: float | None) -> float | None:
     """The calibration factor of :data:`COVARIANCE_SCALE` when it applies to this run (the default metric "gc",
-    the scatter field, no mask, a converged verdict and, for one view, a reliable depth), else None."""
+    the scatter field, no mask, a converged verdict, the residual's ``structure`` within
+    :data:`COVARIANCE_STRUCTURE_MAX` and, for one view, a reliable depth), else None."""
     k = COVARIANCE_SCALE.get(len(pb.views))
     s = pb.settings
     if k is None or pb.metric.name != "gc" or not s.scatter or mask is not None or not v.converged:
+        return None
+    if structure is None or not structure <= COVARIANCE_STRUCTURE_MAX.get(len(pb.views), -np.inf):
         return None
     if len(pb.views) == 1 and not v.depth_reliable:
         return None
@@ -980,19 +1091,27 @@ def _parabola(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma, search_mm, h, refine_iterations,
-                  step_mm: float = 0.5):
+                  step_mm: float = 0.5, lm_options: dict | None = None, coarse_vls=None):
     """1-D search of the cost along the beam through the target centre, at detector levels ``vls``.
 
     A coarse profile over +-search_mm (``step_mm`` steps) finds the best depth; a fine profile (+-1.5 mm, 0.25 mm steps)
     after refitting the scatter field there gives the vertex and curvature of the cost. Returns (pose, info) with
     info: offset_mm (applied), profile (offsets, costs), curvature (d2 cost / d depth^2, 1/mm^2), n_residuals,
-    residual_variance, and the residual images' autocorrelation factor (see :func:`autocorrelation_factor`)."""
-    sv = [view_level(cv, lvl) for cv, lvl in zip(crops, vls, strict=True)]
+    residual_variance, and the residual images' autocorrelation factor (see :func:`autocorrelation_factor`).
+    ``lm_options``: keywords of :func:`levenberg_marquardt` for the 6-DOF refinement. ``coarse_vls``: the detector
+    levels of the coarse profile (None: ``vls``; a coarser level costs a fraction of the renders, and the fine
+    profile about its best point is at ``vls`` either way)."""
+
+    def stage(levels):
+        sv = [view_level(cv, lvl) for cv, lvl in zip(crops, levels, strict=True)]
+        px = min(v.projector.pixel_spacing_mm[0] / v.projector.magnification_at(centre_tr[None])[0] for v in sv)
+        vol_level = int(np.clip(np.floor(np.log2(max(px / dv.spacing.min(), 1.0))), 0, MAX_LEVEL))
+        return _Stage(sv, dv, vol_level, metric, pose, centre_tr, radius), px, vol_level
+
     centre_tr = apply(pose, centre_ct[None])[0]
-    px = min(v.projector.pixel_spacing_mm[0] / v.projector.magnification_at(centre_tr[None])[0] for v in sv)
-    vol_level = int(np.clip(np.floor(np.log2(max(px / dv.spacing.min(), 1.0))), 0, MAX_LEVEL))
-    st = _Stage(sv, dv, vol_level, metric, pose, centre_tr, radius)
-    b = np.asarray(sv[0].projector.beam_direction, dtype=float)
+    st, px, vol_level = stage(vls)
+    st1 = st if coarse_vls is None or list(coarse_vls) == list(vls) else stage(coarse_vls)[0]
+    b = np.asarray(st.views[0].projector.beam_direction, dtype=float)
 
     def params(d):
         s = np.zeros((len(d), 6))
@@ -1000,9 +1119,9 @@ def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma
         return s
 
     if scatter_sigma is not None:
-        st.fit_scatter(np.zeros(6), sigma_mm=scatter_sigma)
+        st1.fit_scatter(np.zeros(6), sigma_mm=scatter_sigma)
     d1 = np.arange(-search_mm, search_mm + 1e-9, step_mm)
-    c1 = st.cost(params(d1))
+    c1 = st1.cost(params(d1))
     k = int(np.argmin(c1))
     d0 = float(d1[k])
     if scatter_sigma is not None:
@@ -1013,22 +1132,26 @@ def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma
     d_best = vertex if np.isfinite(vertex) and abs(vertex - d0) <= 1.5 else float(d2[int(np.argmin(c2))])
     info = {"offset_mm": d_best, "profile_offsets_mm": d1.tolist(), "profile_costs": c1.tolist(),
             "fine_offsets_mm": d2.tolist(), "fine_costs": c2.tolist(), "curvature": curv,
-            "detector_levels": list(vls), "volume_level": vol_level, "edge": bool(k in (0, len(d1) - 1))}
+            "detector_levels": list(vls), "volume_level": vol_level, "edge": bool(k in (0, len(d1) - 1)),
+            "profile_detector_levels": [int(v) for v in (vls if coarse_vls is None else coarse_vls)]}
     s_best = params([d_best])[0]
+    r = None
     if refine_iterations and metric.has_residual:
         # 6-DOF Levenberg-Marquardt at this finer level from the best depth (depth couples with the rotations
         # about the in-plane axes, so the 1-D optimum alone leaves part of the error).
         s_best, _, n_it, info["jac_r"] = levenberg_marquardt(st.residual, s_best, h=h, lower=np.full(6, -np.inf),
                                                  upper=np.full(6, np.inf), max_iterations=refine_iterations,
-                                                 tol=0.05 * px)
+                                                 tol=0.05 * px, **(lm_options or {}))
         info["iterations"] = n_it
+        r = info["jac_r"][1]  # the residual at s_best
         info["offset_mm"] = float(s_best[3:] @ b)
     if metric.has_residual:
-        r = st.residual(s_best[None])[0]
+        if r is None:
+            r = st.residual(s_best[None])[0]
         info["n_residuals"] = int(r.size)
         info["residual_variance"] = float(r @ r) / max(r.size - 6, 1)
         info["autocorrelation_factor"] = residual_autocorrelation_factor(metric, st.views, r)
-    info["renders"] = st.renders
+    info["renders"] = st.renders + (st1.renders if st1 is not st else 0)
     info["stage"] = st
     info["s"] = s_best
     return st.poses(s_best[None])[0], info
