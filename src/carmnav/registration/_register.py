@@ -79,21 +79,21 @@ cases (0 of 50 right poses called failures, 0 of 16 wrong ones converged). On th
 cases per view count of seed 201) right poses have F 10-56: with 27 half of the one-view and all of the biplane
 ones were called failures, so the test only ever failed right poses there."""
 
-COVARIANCE_SCALE = {1: 46.9, 2: 3.08}
+COVARIANCE_SCALE = {1: 47.0, 2: 3.13}
 """Calibration of the covariance per number of views: the factor on the noise-model covariance (Gauss-Newton times
 F) whose 95 % ellipsoid of the target-centre translation held on 95 % of the right, passing tuning cases of
-benchmarks/registration_verdict.py (rerun at commit 9561e81; tuning seeds 101 and 102, the cases of
+benchmarks/registration_verdict.py (rerun at commit 36cc999; tuning seeds 101 and 102, the cases of
 :data:`SIMILARITY_THRESHOLD_GC`): the 95th percentile of the squared Mahalanobis distance over the chi-square(3)
 quantile 7.81, from 19 single-view and 16 biplane cases (53.5 and 3.01 at commit 766029c, before the depth
-profile's and the structure test's changes). One view: 46.9 (std x 6.8), because its error is a systematic depth
-offset (-0.5 to -1.5 mm on the tuning cases) that the noise model does not contain; biplane: 3.08 (std x 1.75).
+profile's and the structure test's changes). One view: 47.0 (std x 6.85), because its error is a systematic depth
+offset (-0.5 to -1.5 mm on the tuning cases) that the noise model does not contain; biplane: 3.13 (std x 1.77).
 Applied only where it was calibrated (:func:`_covariance_scale`, with :data:`COVARIANCE_STRUCTURE_MAX`); validation on
 seeds 201, 202."""
 
 COVARIANCE_STRUCTURE_MAX = {1: 7.9, 2: 22.4}
 """The calibration's domain: 1.5 x the largest residual structure (``Result.verdict_stats["structure"]``, the sum
 of the final residual's autocorrelation coefficients at the verdict's level, as for :data:`STRUCTURE_MAX`) of the
-cases :data:`COVARIANCE_SCALE` was computed from (5.27 for one view, 14.93 for biplane; the same tuning run of
+cases :data:`COVARIANCE_SCALE` was computed from (5.25 for one view, 14.9 for biplane; the same tuning run of
 benchmarks/registration_verdict.py, seeds 101 and 102, which prints them). A run whose residual is more structured
 than that (other anatomy, another detector, a planning CT further from the patient) is not called calibrated: on
 the chest CT (structure 9.8-34 one view, 31-56 biplane) the phantom's factors covered none of the errors
