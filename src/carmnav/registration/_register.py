@@ -79,16 +79,18 @@ cases (0 of 50 right poses called failures, 0 of 16 wrong ones converged). On th
 cases per view count of seed 201) right poses have F 10-56: with 27 half of the one-view and all of the biplane
 ones were called failures, so the test only ever failed right poses there."""
 
-COVARIANCE_SCALE = {1: 47.0, 2: 3.13}
+COVARIANCE_SCALE = {1: 60.5, 2: 3.13}
 """Calibration of the covariance per number of views: the factor on the noise-model covariance (Gauss-Newton times
 F) whose 95 % ellipsoid of the target-centre translation held on 95 % of the right, passing tuning cases of
-benchmarks/registration_verdict.py (rerun at commit 36cc999; tuning seeds 101 and 102, the cases of
-:data:`SIMILARITY_THRESHOLD_GC`): the 95th percentile of the squared Mahalanobis distance over the chi-square(3)
-quantile 7.81, from 19 single-view and 16 biplane cases (53.5 and 3.01 at commit 766029c, before the depth
-profile's and the structure test's changes). One view: 47.0 (std x 6.85), because its error is a systematic depth
-offset (-0.5 to -1.5 mm on the tuning cases) that the noise model does not contain; biplane: 3.13 (std x 1.77).
-Applied only where it was calibrated (:func:`_covariance_scale`, with :data:`COVARIANCE_STRUCTURE_MAX`); validation on
-seeds 201, 202."""
+benchmarks/registration_verdict.py (tuning seeds 101 and 102, the cases of :data:`SIMILARITY_THRESHOLD_GC`): the
+95th percentile of the squared Mahalanobis distance over the chi-square(3) quantile 7.81. One view: 60.5 (std x
+7.8) from 37 cases (``--views 1 --tune-n 40 16`` at commit ddbeee9): from the 19 cases of ``--tune-n 20 8`` the
+95th percentile gave 47.0, whose ellipsoid covered only 25 of 29 cases of validation seeds 201 and 202, so the
+tuning sample was doubled and the new factor judged on fresh seeds 203 and 204 (30 of 31). It is large because the
+single view's error is a systematic depth offset (-0.5 to -1.5 mm on the tuning cases) that the noise model does
+not contain. Biplane: 3.13 (std x 1.77) from 16 cases (``--tune-n 20 8`` at commit 36cc999). 53.5 and 3.01 at
+commit 766029c, before the depth profile's and the structure test's changes. Applied only where it was calibrated
+(:func:`_covariance_scale`, with :data:`COVARIANCE_STRUCTURE_MAX`)."""
 
 COVARIANCE_STRUCTURE_MAX = {1: 7.9, 2: 22.4}
 """The calibration's domain: 1.5 x the largest residual structure (``Result.verdict_stats["structure"]``, the sum
