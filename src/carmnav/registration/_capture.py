@@ -18,6 +18,7 @@ import numpy as np
 
 from carmnav.drr import DRRVolume, render
 from carmnav.geometry import apply, from_rotvec
+from carmnav.registration._views import block_mean
 
 __all__ = ["TURNS_RAD", "ncc_map", "start_candidates"]
 
@@ -55,17 +56,13 @@ def ncc_map(image: np.ndarray, template: np.ndarray) -> np.ndarray:
     return np.where(den > floor, num / np.maximum(den, floor), 0.0)
 
 
-def _block_mean(a: np.ndarray, f: int) -> np.ndarray:
-    r, c = a.shape[0] // f * f, a.shape[1] // f * f
-    return a[:r, :c].reshape(r // f, f, c // f, f).mean(axis=(1, 3))
-
-
 def _view_map(dv: DRRVolume, image: np.ndarray, projector, pose: np.ndarray, box_ct: np.ndarray, level: int):
     """(projector at the level, NCC map of the target's DRR window against the image, the window's corner (u, v)
     in pixels of the level) or None when the target's window does not lie on the detector."""
     f = 2 ** level
     drr = render(dv, pose, projector, level=level)
-    x = _block_mean(np.asarray(image, dtype=np.float64), f)[: drr.shape[0], : drr.shape[1]]
+    a = np.asarray(image, dtype=np.float64)
+    x = block_mean(a[: a.shape[0] // f * f, : a.shape[1] // f * f], f)[: drr.shape[0], : drr.shape[1]]
     p = projector.downsampled(f)
     uv = p.project(apply(pose, box_ct))
     if not np.all(np.isfinite(uv)):
