@@ -5,10 +5,11 @@ prepared volume at half resolution), from starts one vertebra off and turned, wh
 import numpy as np
 import pytest
 
-from carmnav.geometry import apply, from_rotvec
-from carmnav.registration import mtre, prepared_volume, register
+from carmnav.geometry import apply
+from carmnav.registration import mtre, perturb, prepared_volume, register
 from carmnav.registration._capture import ncc_map, start_candidates
 from carmnav.registration._pose import offset_params
+from carmnav.registration._register import _box_corners
 
 
 def _brute_ncc(image, t):
@@ -45,17 +46,12 @@ def test_ncc_map_peaks_at_an_embedded_template_and_ignores_gain_and_offset():
 def _hard_start(scene, shift_mm=34.0, turn_deg=10.0):
     """Truth moved one vertebra along the spine (the tracker's z: the phantom's cranio-caudal axis) and turned about
     the AP beam through the target."""
-    c = scene.centre_tracker
-    to_c, from_c, move = np.eye(4), np.eye(4), np.eye(4)
-    to_c[:3, 3], from_c[:3, 3], move[:3, 3] = c, -c, [4.0, 0.0, shift_mm]
-    turn = from_rotvec(np.deg2rad(turn_deg) * scene.projectors[0].beam_direction)
-    return move @ to_c @ turn @ from_c @ scene.truth
+    turn = np.deg2rad(turn_deg) * scene.projectors[0].beam_direction
+    return perturb(scene.truth, np.r_[turn, 4.0, 0.0, shift_mm], scene.centre_tracker)
 
 
 def _box(scene):
-    p = scene.target_ct
-    lo, hi = p.min(axis=0), p.max(axis=0)
-    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    return _box_corners(scene.target_ct.min(axis=0), scene.target_ct.max(axis=0))
 
 
 @pytest.mark.parametrize("n_views", [1, 2])

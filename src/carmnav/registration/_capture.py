@@ -17,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from carmnav.drr import DRRVolume, render
-from carmnav.geometry import apply, from_rotvec
+from carmnav.geometry import apply
+from carmnav.registration._pose import perturb
 from carmnav.registration._views import block_mean
 
 __all__ = ["TURNS_RAD", "ncc_map", "start_candidates"]
@@ -77,7 +78,7 @@ def _view_map(dv: DRRVolume, image: np.ndarray, projector, pose: np.ndarray, box
     return p, ncc_map(x, window), lo.astype(float)
 
 
-def _lattice(views, centre: np.ndarray, step: float, max_mm: float) -> tuple[np.ndarray, tuple]:
+def _lattice(views, step: float, max_mm: float) -> tuple[np.ndarray, tuple]:
     """Translations (N, 3), mm, on a lattice of ``step`` within +-max_mm per axis: 3-D for two or more views; in the
     plane perpendicular to the first view's beam for one. Returns (shifts, lattice shape)."""
     n = int(np.ceil(max_mm / step))
@@ -125,30 +126,25 @@ def start_candidates(dv: DRRVolume, views, pose: np.ndarray, box_ct: np.ndarray,
     box_ct = np.asarray(box_ct, dtype=np.float64)
     centre_ct = box_ct.mean(axis=0)
     beam0 = views[0][1].beam_direction
+    c = apply(pose, centre_ct[None])[0]
     found = []
     for turn in turns_rad or (0.0,):
-        c = apply(pose, centre_ct[None])[0]
-        to_c, from_c = np.eye(4), np.eye(4)
-        to_c[:3, 3], from_c[:3, 3] = c, -c
-        pose_t = to_c @ from_rotvec(float(turn) * beam0) @ from_c @ pose
+        pose_t = perturb(pose, np.r_[float(turn) * beam0, 0.0, 0.0, 0.0], c)  # turned about the target centre
         maps = [_view_map(dv, img, proj, pose_t, box_ct, level) for img, proj in views]
         if any(m is None for m in maps):
             continue
         step = min(float(np.max(p.pixel_spacing_mm)) / float(p.magnification_at(c)[0]) for p, _, _ in maps)
-        shifts, shape = _lattice(views, c, step, max_translation_mm)
+        shifts, shape = _lattice(views, step, max_translation_mm)
         score = _scores(maps, c, shifts).reshape(shape)
         peak = score == maximum_filter(score, size=5, mode="constant", cval=-np.inf)
-        for i in np.flatnonzero(peak.ravel()):
-            move = np.eye(4)
-            move[:3, 3] = shifts[i]
-            found.append((float(score.flat[i]), shifts[i], move @ pose_t))
+        found += [(float(score.flat[i]), shifts[i], float(turn)) for i in np.flatnonzero(peak.ravel())]
     found.sort(key=lambda f: -f[0])
     out: list[tuple[np.ndarray, float]] = []
     kept: list[np.ndarray] = []
-    for s, shift, cand in found:
+    for score_i, shift, turn in found:
         if all(np.linalg.norm(shift - k) >= min_separation_mm for k in kept):
             kept.append(shift)
-            out.append((cand, s))
+            out.append((perturb(pose, np.r_[turn * beam0, shift], c), score_i))
             if len(out) == n:
                 break
     return out

@@ -542,21 +542,16 @@ def _capture_starts(volume, xrays, initial_tracker_from_ct, roi, mask, labels, s
     about the initial pose). Returns (starts, inside_box)."""
     from carmnav.registration._capture import TURNS_RAD, start_candidates
 
-    views = as_views(xrays)
-    init = np.eye(4) if initial_tracker_from_ct is None else check_rigid(
-        np.asarray(initial_tracker_from_ct, dtype=float), "initial tracker_from_ct")
-    dv = prepared_volume(volume, mask, labels, s.hu_threshold)
-    p_ct = target_points(dv, roi)
-    box_ct = _box_corners(p_ct.min(axis=0), p_ct.max(axis=0))
-    centre = apply(init, p_ct.mean(axis=0)[None])[0]
-    limit = AT_BOUND_FRACTION * np.r_[np.full(3, np.deg2rad(s.max_rotation_deg)), np.full(3, s.max_translation_mm)]
+    pb = _views_step(volume, xrays, initial_tracker_from_ct, roi, mask, labels, s)  # the views, volume and target
+    scale = np.r_[np.full(3, 1.0 / pb.radius), np.ones(3)]  # the stages' scaled parameters (see _Stage)
 
     def inside_box(pose) -> bool:
-        return bool(np.all(np.abs(offset_params(pose, init, centre)) <= limit))
+        return not pb.at_bound(pose, scale)
 
-    turns = tuple(t for t in TURNS_RAD if abs(t) <= limit[0])
-    cands = start_candidates(dv, [(v.image, v.projector) for v in views], init, box_ct, n=int(s.capture_starts),
-                             max_translation_mm=float(limit[3]), turns_rad=turns)
+    max_turn = AT_BOUND_FRACTION * np.deg2rad(s.max_rotation_deg)
+    cands = start_candidates(pb.dv, [(v.image, v.projector) for v in pb.views], pb.init, pb.box_ct,
+                             n=int(s.capture_starts), max_translation_mm=AT_BOUND_FRACTION * s.max_translation_mm,
+                             turns_rad=tuple(t for t in TURNS_RAD if abs(t) <= max_turn))
     return [c for c, _ in cands], inside_box
 
 
@@ -1106,8 +1101,8 @@ def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma
 
     def stage(levels):
         sv = [view_level(cv, lvl) for cv, lvl in zip(crops, levels, strict=True)]
-        px = min(v.projector.pixel_spacing_mm[0] / v.projector.magnification_at(centre_tr[None])[0] for v in sv)
-        vol_level = int(np.clip(np.floor(np.log2(max(px / dv.spacing.min(), 1.0))), 0, MAX_LEVEL))
+        px = _pixel_at_target(sv, centre_tr)
+        vol_level = _volume_level(dv, px)
         return _Stage(sv, dv, vol_level, metric, pose, centre_tr, radius), px, vol_level
 
     centre_tr = apply(pose, centre_ct[None])[0]
