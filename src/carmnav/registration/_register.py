@@ -142,6 +142,12 @@ class RegistrationSettings:
         mm (None: the crop of ``margin_mm`` made at the initial pose).
     depth_profile_finer : the coarse depth profile one level finer too, as the rest of the depth refinement (False:
         at the finest Levenberg-Marquardt level, a quarter of the pixels and a coarser volume level).
+    depth_render_method : the DRR method of one view's depth refinement (:func:`carmnav.drr.render`): "fast" (the
+        exact path through box voxels, as every other stage) or "joseph" (the integral of the trilinearly
+        interpolated volume). On a planning CT on another grid, "joseph" makes the depth depend three times less on
+        where that grid lies (sd over eight grid shifts 0.18 against 0.57 mm) but biases it by +0.4 to +0.7 mm;
+        neither brings one view under 1 mm on every grid (benchmarks/registration_depth_grid.py,
+        docs/registration.md "One view's depth and the planning CT's grid").
     depth_profile_step_mm : the step of that coarse depth profile, mm (the fine one is +-1.5 mm in 0.25 mm steps
         about its best point, so any step up to 1.5 mm finds the same minimum).
     tol_px, coarse_tol_px : Levenberg-Marquardt stops when a step moves less than this (pixels at the target of
@@ -210,6 +216,7 @@ class RegistrationSettings:
     reuse_round_jacobian: bool = False
     narrow_before_depth: bool = True
     depth_profile_finer: bool = False
+    depth_render_method: str = "fast"
     seed: int = 0
 
 
@@ -224,7 +231,10 @@ def _settings(settings: RegistrationSettings | None, options: dict, caller: str)
     if unknown:
         raise TypeError(f"{caller}() got an unexpected keyword argument {unknown[0]!r}")
     base = settings if settings is not None else RegistrationSettings()
-    return dataclasses.replace(base, **options) if options else base
+    out = dataclasses.replace(base, **options) if options else base
+    if out.depth_render_method not in ("fast", "joseph"):
+        raise InputError(f"depth_render_method must be 'fast' or 'joseph', got {out.depth_render_method!r}")
+    return out
 
 
 @dataclass(eq=False)
@@ -364,8 +374,9 @@ def target_points(dv: DRRVolume, roi=None) -> np.ndarray:
 class _Stage:
     """One pyramid level: the views at that level, the volume level, and batched objectives."""
 
-    def __init__(self, views, dv, vol_level, metric: Metric, ref, centre, radius):
+    def __init__(self, views, dv, vol_level, metric: Metric, ref, centre, radius, method: str = "fast"):
         self.views = views
+        self.method = method
         self.vol = dv.at_level(vol_level)
         self.vol_level = vol_level
         self.metric = metric
@@ -406,7 +417,8 @@ class _Stage:
 
     def drrs(self, s: np.ndarray) -> list[np.ndarray]:
         """Per view, the (B, rows, cols) DRRs at parameters s (B, 6) through the scatter field. ``method="fast"``
-        is the exact path in column runs (the simulator's line integrals, to rounding), not an interpolating one."""
+        (the default) is the exact path in column runs (the simulator's line integrals, to rounding), not an
+        interpolating one."""
         out = self._render(np.atleast_2d(np.asarray(s, dtype=float)))
         res = []
         for d, q in zip(out, self.scatter, strict=True):
@@ -428,7 +440,7 @@ class _Stage:
                     return [o[hit[0]:hit[0] + 1] for o in out_b]
         poses = self.poses(s)
         self.renders += len(poses) * len(self.views)
-        out = [render(self.vol, poses, v.projector, method="fast") for v in self.views]
+        out = [render(self.vol, poses, v.projector, method=self.method) for v in self.views]
         self._recent = [*self._recent[-1:], (s.copy(), out)]
         return out
 
@@ -929,7 +941,8 @@ def _depth_refinement(pb: _Problem, pose: np.ndarray, final: _Final, h: np.ndarr
                                 np.maximum(0.5 * h, 0.1), s.depth_refine_iterations, s.depth_profile_step_mm,
                                 lm_options={"stop_on_small_rejected": s.stop_on_small_rejected,
                                             "reuse_jacobian_at_tol": s.reuse_jacobian_at_tol},
-                                coarse_vls=None if s.depth_profile_finer else [f for _, f in pb.pyramid])
+                                coarse_vls=None if s.depth_profile_finer else [f for _, f in pb.pyramid],
+                                method=s.depth_render_method)
     st = _Stage(final.stage.views, pb.dv, final.stage.vol_level, metric, pose, pb.centre_at(pose), pb.radius)
     if s.scatter:
         st.fit_scatter(np.zeros(6), sigma_mm=s.scatter_sigma_mm)
@@ -1088,7 +1101,7 @@ def _parabola(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma, search_mm, h, refine_iterations,
-                  step_mm: float = 0.5, lm_options: dict | None = None, coarse_vls=None):
+                  step_mm: float = 0.5, lm_options: dict | None = None, coarse_vls=None, method: str = "fast"):
     """1-D search of the cost along the beam through the target centre, at detector levels ``vls``.
 
     A coarse profile over +-search_mm (``step_mm`` steps) finds the best depth; a fine profile (+-1.5 mm, 0.25 mm steps)
@@ -1097,13 +1110,13 @@ def _depth_search(crops, vls, dv, metric, pose, centre_ct, radius, scatter_sigma
     residual_variance, and the residual images' autocorrelation factor (see :func:`autocorrelation_factor`).
     ``lm_options``: keywords of :func:`levenberg_marquardt` for the 6-DOF refinement. ``coarse_vls``: the detector
     levels of the coarse profile (None: ``vls``; a coarser level costs a fraction of the renders, and the fine
-    profile about its best point is at ``vls`` either way)."""
+    profile about its best point is at ``vls`` either way). ``method``: the DRR method of its renders."""
 
     def stage(levels):
         sv = [view_level(cv, lvl) for cv, lvl in zip(crops, levels, strict=True)]
         px = _pixel_at_target(sv, centre_tr)
         vol_level = _volume_level(dv, px)
-        return _Stage(sv, dv, vol_level, metric, pose, centre_tr, radius), px, vol_level
+        return _Stage(sv, dv, vol_level, metric, pose, centre_tr, radius, method), px, vol_level
 
     centre_tr = apply(pose, centre_ct[None])[0]
     st, px, vol_level = stage(vls)
