@@ -12,7 +12,9 @@ phantom with L3; AP and lateral 512^2 views at 0.6 mm; simulated X-rays; seeded 
    measured and not kept. Also the time per step of the kept run (``Result.step_times_s``).
 2. ``--part cli``: ``carmnav register`` on the chest CT as a user runs it (a new process each time): without a
    cache, with ``--cache`` on an empty folder (miss: prepares and stores), and again (hit), each ``--repeats``
-   times; wall times of the whole command and its registration time.
+   times; wall times of the whole command and its registration time, against the library's ``register`` on the
+   same inputs with the volume prepared and warm, measured first in the same run (the ``/ library`` column is
+   issue 10's goal, at most 2), and the cache entry's size.
 3. ``--part load``: the CT's load, HU -> mu and prepare, the first renders per pyramid level, from the file and
    from the cache.
 
@@ -134,7 +136,8 @@ def part_ab(args):
 
 
 def _cli_inputs(folder: Path):
-    """The chest CT's AP and lateral X-rays and an initial pose (the first seeded start) as CLI files."""
+    """The chest CT's AP and lateral X-rays and an initial pose (the first seeded start) as CLI files; (X-ray
+    paths, init path, the prepared volume)."""
     from carmnav.io import write_transform, write_xray
 
     name, vol, lab, mask = chest_scene()
@@ -145,15 +148,38 @@ def _cli_inputs(folder: Path):
         xr.append(str(write_xray(folder / f"xray{k}.json", img.astype(np.float32), p)))
     write_transform(folder / "init.json", perturb(truth, random_offsets(1, 20.0, 10.0, seed=0)[0], c_tr), "ct",
                     "tracker")
-    return xr, folder / "init.json"
+    return xr, folder / "init.json", dv
+
+
+def _du(folder: Path) -> int:
+    return sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
 
 
 def part_cli(args):
+    """The CLI as a user runs it, against the library in the same run: the baseline is ``register`` on the same
+    inputs with the volume prepared and warm (median of ``--repeats`` after one warm-up run), in this process."""
+    from carmnav.ct import load_labels, roi
+    from carmnav.io import read_transform, read_xray
+
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        xr, init = _cli_inputs(tmp)
+        xr, init, dv = _cli_inputs(tmp)
         ct = DATA / "ct.nii.gz"
         rows = []
+        lib = {}
+        target = roi(load_labels(DATA / "labels.nii.gz"), "vertebrae_L1")
+        for nv in args.views:
+            views = [read_xray(x) for x in xr[:nv]]
+            start = read_transform(init)
+            register(dv, views, start, roi=target)  # warm: kernels loaded, layouts built
+            ts = []
+            for _ in range(args.repeats):
+                t = time.perf_counter()
+                register(dv, views, start, roi=target)
+                ts.append(time.perf_counter() - t)
+            lib[nv] = float(np.median(ts))
+            print(f"  {nv} view(s) library, prepared and warm: median {lib[nv]:.2f} s "
+                  f"({', '.join(f'{x:.2f}' for x in ts)}), load {os.getloadavg()[0]:.1f}", flush=True)
         for nv in args.views:
             base = ["carmnav", "register", str(ct), *xr[:nv], "--init", str(init), "--roi", "vertebrae_L1",
                     "--labels", str(DATA / "labels.nii.gz")]
@@ -167,20 +193,62 @@ def part_cli(args):
                 proc = subprocess.run([*base, "--out", str(out), *extra], capture_output=True, text=True)
                 wall = time.perf_counter() - t
                 d = json.loads(out.read_text()) if out.exists() else {}
+                c = d.get("cache", {})
                 rows.append({"views": nv, "run": label, "wall_s": wall, "register_s": d.get("time_s"),
-                             "exit": proc.returncode, "matrix": d.get("matrix"), "load": os.getloadavg()[0]})
+                             "exit": proc.returncode, "matrix": d.get("matrix"), "covariance": d.get("covariance"),
+                             "load": os.getloadavg()[0], "layouts_used": c.get("layouts_used"),
+                             "layouts_store_s": c.get("layouts_store_s")})
+                extra_s = f", {c['layouts_used']} stored layouts used" if c.get("layouts_used") else ""
+                extra_s += f", layouts stored in {c['layouts_store_s']:.2f} s" if c.get("layouts_stored") else ""
                 print(f"  {nv} view(s) {label}: wall {wall:.2f} s, registration {d.get('time_s', float('nan')):.2f} s, "
-                      f"exit {proc.returncode}, load {os.getloadavg()[0]:.1f}", flush=True)
-        print(f"\n{'views':>5} {'run':<11} {'median wall':>11} {'median registration':>19} {'ratio':>6}")
+                      f"exit {proc.returncode}{extra_s}, load {os.getloadavg()[0]:.1f}", flush=True)
+            stored = ", ".join(sorted(p.name for p in cache.glob("*/layouts/*")))
+            print(f"  {nv} view(s) cache entry: {_du(cache) / 1e6:.0f} MB (stored layouts: {stored})")
+        print(f"\n{'views':>5} {'run':<11} {'median wall':>11} {'median registration':>19} {'ratio':>6} "
+              f"{'/ library':>9}")
         for nv in args.views:
             for label in ("no cache", "cache miss", "cache hit"):
                 sel = [r for r in rows if r["views"] == nv and r["run"] == label]
                 w = float(np.median([r["wall_s"] for r in sel]))
                 g = float(np.median([r["register_s"] for r in sel if r["register_s"] is not None]))
-                print(f"{nv:>5} {label:<11} {w:>10.2f}s {g:>18.2f}s {w / g:>6.2f}")
-            same = {json.dumps(r["matrix"]) for r in rows if r["views"] == nv}
-            print(f"      identical result in every run: {len(same) == 1}")
+                print(f"{nv:>5} {label:<11} {w:>10.2f}s {g:>18.2f}s {w / g:>6.2f} {w / lib[nv]:>9.2f}")
+            same = {json.dumps([r["matrix"], r["covariance"]]) for r in rows if r["views"] == nv}
+            print(f"      identical pose and covariance in every run: {len(same) == 1}; library median {lib[nv]:.2f} s")
+        _compare_overlays(tmp, dv, xr, max(args.views))
         return rows
+
+
+def _compare_overlays(tmp: Path, dv, xr, nv: int):
+    """The CLI's overlays (the DRR of the finest stage's volume level) against the same overlays drawn from the
+    full-resolution volume at the overlay's pixels (as before the fixed-cost change): NCC of the PNGs, of the
+    DRRs behind them, and how many edge pixels of either lie within 2 pixels of the other's."""
+    from PIL import Image
+    from scipy.ndimage import binary_dilation
+
+    from carmnav.drr import ncc
+    from carmnav.io import read_transform, read_xray
+    from carmnav.registration import write_overlay
+
+    out = tmp / f"out{nv}_0" / "r.json"
+    d = json.loads(out.read_text())
+    pose = read_transform(out)
+    level = min(int(lv["volume_level"]) for lv in d["levels"])
+    for k, name in enumerate(d["overlays"]):
+        x = read_xray(xr[k])
+        new = np.asarray(Image.open(out.with_name(name)), dtype=float)
+        old = np.asarray(Image.open(write_overlay(tmp / f"full_{k}.png", dv, pose, x.line_integral(), x.projector)),
+                         dtype=float)
+        d0 = render(dv, pose, x.projector)
+        d1 = render(dv, pose, x.projector, level=level)
+        pooled = d0[: d1.shape[0] * 2 ** level, : d1.shape[1] * 2 ** level].reshape(
+            d1.shape[0], 2 ** level, d1.shape[1], 2 ** level).mean(axis=(1, 3))
+        e_old, e_new = (a[..., 0] != a[..., 1] for a in (old, new))
+        near = [float((a & binary_dilation(b, iterations=2)).sum() / max(a.sum(), 1))
+                for a, b in ((e_old, e_new), (e_new, e_old))]
+        print(f"  overlay {k} (volume level {level} against level 0, {new.shape[1]}x{new.shape[0]} px): NCC of the "
+              f"PNGs {ncc(old.ravel(), new.ravel()):.4f}, of the DRRs {ncc(d1, pooled):.5f} (level 0 block-averaged); "
+              f"edge pixels {int(e_old.sum())} -> {int(e_new.sum())}, within 2 px of the other's: "
+              f"{near[0]:.0%} of the old, {near[1]:.0%} of the new")
 
 
 def part_load(args):

@@ -2,6 +2,7 @@
 identical result (as a run without the cache), the inputs' folder is not touched, and bad cache folders exit 2."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -60,12 +61,44 @@ def test_second_run_hits_the_cache_and_gives_the_identical_result(inputs):
     assert "prepared CT" not in plain.output
     a, b, c = (json.loads((tmp / d / "r.json").read_text()) for d in "abc")
     assert a["cache"]["status"] == "miss" and b["cache"]["status"] == "hit" and "cache" not in c
-    # identical results: the cached volume renders exactly as the CT read and prepared anew
+    assert (a["cache"]["roi"], b["cache"]["roi"]) == ("miss", "hit") and "ROI: cache hit" in second.output
+    # the first run stored the layouts it built; the second rendered through them (and built none to store)
+    assert a["cache"]["layouts_stored"] > 0 and a["cache"]["layouts_used"] == 0
+    assert b["cache"]["layouts_used"] == a["cache"]["layouts_stored"] and b["cache"]["layouts_stored"] == 0
+    # identical results: the cached volume renders exactly as the CT read and prepared anew, the cached ROI is
+    # the label map's to the bit
     assert a["matrix"] == b["matrix"] == c["matrix"] and a["similarity"] == b["similarity"] == c["similarity"]
     assert a["covariance"] == b["covariance"] == c["covariance"]
+    for k in ("converged", "depth_reliable", "message", "ncc", "covariance_calibrated", "iterations"):
+        assert a[k] == b[k] == c[k], k
     assert mtre(read_transform(tmp / "b" / "r.json"), truth, target) < 0.5
     # the inputs' folder is only read: no cache file, no change
     assert _snapshot(ct.parent) == before
+
+
+def test_a_hit_reads_neither_the_ct_nor_the_label_map(inputs, tmp_path, monkeypatch):
+    """After one run, the next one with the same cache reads no CT and no label map file, and an entry of before
+    the ROI was cached (no roi-*.json: an old cache folder) still gives the same result."""
+    import carmnav.ct
+
+    cache = tmp_path / "cache"
+    assert _run(inputs, tmp_path / "a" / "r.json", "--cache", str(cache)).exit_code == 0
+    old = tmp_path / "old"
+    shutil.copytree(cache, old)
+    for f in old.glob("roi-*.json"):
+        f.unlink()
+    reads = []
+    for name in ("load_volume", "load_labels"):
+        real = getattr(carmnav.ct, name)
+        monkeypatch.setattr(carmnav.ct, name, lambda *a, _real=real, _n=name, **k: reads.append(_n) or _real(*a, **k))
+    hit = _run(inputs, tmp_path / "b" / "r.json", "--cache", str(cache))
+    assert hit.exit_code == 0, hit.output
+    assert reads == []
+    from_old = _run(inputs, tmp_path / "c" / "r.json", "--cache", str(old))
+    assert from_old.exit_code == 0 and reads == ["load_labels"]  # the ROI is computed once more, then stored
+    a, b, c = (json.loads((tmp_path / d / "r.json").read_text()) for d in "abc")
+    assert c["cache"] == {**c["cache"], "status": "hit", "roi": "miss"} and len(list(old.glob("roi-*.json"))) == 1
+    assert a["matrix"] == b["matrix"] == c["matrix"] and a["covariance"] == b["covariance"] == c["covariance"]
 
 
 def _main_exit(argv, capsys) -> tuple[int, str]:

@@ -149,6 +149,15 @@ def _build_layout(source: _Source, shape, perm) -> np.ndarray:
     return out
 
 
+def _read_only(a) -> np.ndarray:
+    """A plain read-only ndarray view of ``a`` (a np.memmap's too: the kernels see one array type)."""
+    out = np.asarray(a).view(np.ndarray)
+    if out.flags.writeable:
+        out = out.view()
+        out.setflags(write=False)
+    return out
+
+
 def _perm(axis: int | None) -> tuple[int, int, int]:
     if axis is None:
         return (0, 1, 2)
@@ -237,6 +246,58 @@ class DRRVolume:
                     inv = np.argsort(perm)
                     self._source = _Source(flat, strides[inv], np.full(3, PAD, dtype=np.int64))
         return lay
+
+    def layouts(self) -> list[Layout]:
+        """The layouts made (or adopted) so far, in the order they were: no layout is built by asking."""
+        with self._lock:
+            return [v for k, v in self._cache.items() if isinstance(k, tuple) and k[0] == "layout"]
+
+    def adopt_layout(self, mu: np.ndarray, perm, prefix: tuple[np.ndarray, np.ndarray] | None = None) -> Layout:
+        """Take ``mu`` (and its ``prefix`` tables) as this volume's layout with voxel axes ``perm``, instead of
+        building it on first use: arrays a :class:`Layout` of this volume held before, stored and read back (e.g.
+        memory-mapped by ``carmnav.registration``'s cache). Renders through it are those of the built layout when
+        the arrays are the same (the caller checks that, e.g. by checksums); here their form is checked.
+
+        mu : ``Layout.mu`` for ``perm``: float32, C-contiguous, shape ``shape[perm] + 2 PAD``; made read-only.
+        perm : a permutation of (0, 1, 2), ``perm[2]`` the contiguous axis.
+        prefix : ``Layout.prefix`` of that mu, (local, blocks) as ``_prepare_kernels.prefix_tables`` makes them for
+            its size (float64 local and an empty blocks table up to ``FULL_PREFIX_MAX_VOXELS`` voxels, else float32
+            local and float64 blocks), or None (built on first use).
+        An existing layout for ``perm`` is kept and returned (renders may have used it already).
+        """
+        from carmnav.drr._prepare_kernels import _NO_BLOCKS, FULL_PREFIX_MAX_VOXELS, PREFIX_BLOCK
+
+        perm = tuple(int(a) for a in perm)
+        if sorted(perm) != [0, 1, 2]:
+            raise InputError(f"perm must be a permutation of (0, 1, 2), got {perm}")
+        want = tuple(self._shape[v] + 2 * PAD for v in perm)
+        mu = _read_only(mu)
+        if mu.dtype != np.float32 or mu.shape != want or not mu.flags.c_contiguous:
+            raise InputError(f"a stored layout for axes {perm} must be C-contiguous float32 {want}, got "
+                             f"{mu.dtype} {mu.shape}")
+        lay = Layout(mu, perm)
+        if prefix is not None:
+            local, blocks = (_read_only(a) for a in prefix)
+            if mu.size > FULL_PREFIX_MAX_VOXELS:
+                want_p = (np.float32, want, np.float64, want[:2] + (-(-want[2] // PREFIX_BLOCK),))
+            else:
+                want_p = (np.float64, want, np.float64, _NO_BLOCKS.shape)
+                if blocks.size == 0:
+                    blocks = _NO_BLOCKS  # the kernels' own empty table: the same compiled specialisation
+            got = (local.dtype, local.shape, blocks.dtype, blocks.shape)
+            if got != want_p or not (local.flags.c_contiguous and blocks.flags.c_contiguous):
+                raise InputError(f"stored prefix tables for axes {perm}: {got}, expected {want_p} (C-contiguous)")
+            lay.__dict__["prefix"] = (local, blocks)  # the cached_property's slot
+        key = ("layout", perm)
+        with self._lock:
+            if key in self._cache:
+                return self._cache[key]
+            self._cache[key] = lay
+            if self._source.convert:  # as layout(): later layouts copy this one, the HU is released
+                flat, strides = _flat(lay.mu)
+                self._source = _Source(flat, strides[np.argsort(perm)], np.full(3, PAD, dtype=np.int64))
+        return lay
+
     def at_level(self, level: int) -> DRRVolume:
         """The pyramid level ``level`` of this volume (cached): mu averaged over blocks of voxels.
 
