@@ -38,6 +38,7 @@ divided by 10). DiffDRR's normalised "density" buffer is replaced by the same mu
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -563,10 +564,55 @@ print(f"import {t1 - t0:.2f} s, load {t2 - t1:.2f} s, first render (prepare + la
 """
 
 
-def measured(cmd: list[str]) -> dict:
+LIBRARY_FIRST_DRR_OVERLAPPED = r"""
+import sys, time
+t0 = time.perf_counter()
+from concurrent.futures import ThreadPoolExecutor
+from carmnav.ct import load_volume
+pool = ThreadPoolExecutor(1)
+loading = pool.submit(load_volume, sys.argv[1])  # inflates while the DRR stage is imported and its kernels load
+import numpy as np
+from carmnav.drr import render
+from carmnav.geometry import Projector, beam_frame, make_transform
+try:
+    from carmnav.drr._warm import load_kernels
+except ImportError:  # a baseline tree from before it
+    load_kernels = None
+if load_kernels is not None:
+    load_kernels()
+t1 = time.perf_counter()
+vol = loading.result()
+t2 = time.perf_counter()
+n, det, sad, sdd = int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5])
+c = vol.centre_ct()
+src = c + np.array([0.0, sad, 0.0])  # anterior: an AP view
+proj = Projector(sdd, (n, n), (det / n, det / n), tracker_from_source=make_transform(beam_frame(c - src), src))
+img = render(vol, np.eye(4), proj, hu_threshold=-800.0)
+t3 = time.perf_counter()
+print(f"imports and kernel loads (load started first) {t1 - t0:.2f} s, rest of the load {t2 - t1:.2f} s, first render "
+      f"{t3 - t2:.2f} s; "
+      f"max {float(img.max()):.4f}")
+"""
+
+
+WARM_JIT_CACHE = r"""
+import numpy as np
+import carmnav.drr._prepare_kernels as prepare_kernels
+from carmnav.ct import Volume
+from carmnav.drr import render
+from carmnav.geometry import Projector, make_transform
+proj = Projector(100.0, (4, 4), (1.0, 1.0), tracker_from_source=make_transform(np.eye(3), [2.5, 2.0, -50.0]))
+for limit in (1 << 25, 0):  # float64 sums, then the block format of large CTs
+    prepare_kernels.FULL_PREFIX_MAX_VOXELS = limit
+    render(Volume(np.full((6, 5, 4), 100.0, np.float32), np.eye(4)), np.eye(4), proj, hu_threshold=-800.0)
+"""
+
+
+def measured(cmd: list[str], env: dict | None = None) -> dict:
     """Wall time, CPU time (user + system, all threads) and peak resident memory of ``cmd`` run in a fresh process
-    (getrusage of the waited child). On a machine shared with other jobs the CPU time is the steadier figure."""
-    res = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True, check=True)
+    (getrusage of the waited child), in the environment ``env`` (default: this one). On a machine shared with
+    other jobs the CPU time is the steadier figure."""
+    res = subprocess.run([sys.executable, "-c", MEASURE, *cmd], capture_output=True, text=True, check=True, env=env)
     out = json.loads(res.stdout)
     if out["rc"] != 0:
         raise SystemExit(f"{' '.join(cmd[:3])}... failed ({out['rc']}): {out['stderr']}")
@@ -592,9 +638,29 @@ def resampled_slices(volume: Volume, n_slices: int) -> Volume:
     return Volume(hu, volume.ct_from_voxel @ new_from_old, name=f"{volume.name} at {n_slices} slices")
 
 
+def inflate_alone_s(path: Path, repeats: int) -> float:
+    """Median wall time of inflating the gzip stream of ``path`` alone, in this process, on one thread (ISA-L's
+    reader when installed, else the standard library's), into a reused 16 MB buffer: the floor of any loader that
+    inflates the one deflate stream of a .nii.gz on one core."""
+    from carmnav.ct._io import _gzip_reader
+
+    buf = memoryview(bytearray(16 << 20))
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        with open(path, "rb") as f, contextlib.closing(_gzip_reader(f)) as reader:
+            while reader.readinto(buf):
+                pass
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
 def bench_cold(args) -> None:
     """Time to the first DRR from a fresh process (CLI and library) and its peak memory per CT voxel, on the chest
-    CT as stored and resampled to thinner slices, with Plastimatch's whole command on the same volume."""
+    CT as stored and resampled to thinner slices, with Plastimatch's whole command on the same volume.
+
+    With ``--cold-baseline-src DIR`` every carmnav run is repeated, run by run, with ``PYTHONPATH=DIR`` (e.g. the
+    ``src`` folder of ``git archive`` of an earlier commit): rows marked "baseline", measured under the same load."""
     from carmnav.ct import hu_to_mu, save_volume
 
     if not args.ct.exists():
@@ -610,6 +676,12 @@ def bench_cold(args) -> None:
     print("| CT | voxels | file | run | wall (s) | / Plastimatch | CPU (s) | / Plastimatch | peak (GB) | bytes / voxel "
           "| notes |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    variants = [("", None)]
+    if args.cold_baseline_src is not None:
+        env = dict(os.environ, PYTHONPATH=str(args.cold_baseline_src.resolve()))
+        variants.append((", baseline", env))
+        print(f"baseline rows: PYTHONPATH={args.cold_baseline_src}, alternating run by run with this tree's")
+        subprocess.run([sys.executable, "-c", WARM_JIT_CACHE], env=env, check=True)  # not timed: fills its cache
     base = load_volume(args.ct)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -644,15 +716,25 @@ def bench_cold(args) -> None:
                 cli = [carmnav_cli, "drr", str(f), "--source-pose", f"{c[0]},{c[1] + args.sad},{c[2]},90,180,90",
                        "--sdd-mm", f"{args.sdd}", "--size", str(n), "--spacing-mm", f"{sp}", "--hu-threshold",
                        "-800", "--out", str(tmp / "cli.npy")]
-                lib = [sys.executable, "-c", LIBRARY_FIRST_DRR, str(f), str(n), str(det), str(args.sad), str(args.sdd)]
+                geometry = [str(f), str(n), str(det), str(args.sad), str(args.sdd)]
+                lib = [sys.executable, "-c", LIBRARY_FIRST_DRR, *geometry]
+                lib_overlapped = [sys.executable, "-c", LIBRARY_FIRST_DRR_OVERLAPPED, *geometry]
                 kind = "".join(Path(f).suffixes[-2:]) if str(f).endswith(".gz") else Path(f).suffix
-                for label, cmd in (("carmnav drr (CLI)", cli), ("library: load_volume + render", lib)):
-                    runs = [measured(cmd) for _ in range(args.cold_repeats)]
-                    note = ""
-                    if label.startswith("library"):  # the split of the median run
-                        mid = sorted(runs, key=lambda r: r["wall_s"])[len(runs) // 2]
-                        note = mid["stdout"].strip().splitlines()[0]
-                    rows.append((f"HU {kind} (int16)", label, runs, note))
+                for label, cmd in (("carmnav drr (CLI)", cli), ("library: load_volume + render", lib),
+                                   ("library: load_volume on a thread during the imports and load_kernels()",
+                                    lib_overlapped)):
+                    runs = {tag: [] for tag, _ in variants}
+                    for _ in range(args.cold_repeats):
+                        for tag, env in variants:
+                            runs[tag].append(measured(cmd, env))
+                    for tag, _ in variants:
+                        note = ""
+                        if label.startswith("library"):  # the split of the median run
+                            mid = sorted(runs[tag], key=lambda r: r["wall_s"])[len(runs[tag]) // 2]
+                            note = mid["stdout"].strip().splitlines()[0]
+                            if kind == ".nii.gz" and not tag:
+                                note += f"; inflate alone {inflate_alone_s(Path(f), args.cold_repeats):.2f} s"
+                        rows.append((f"HU {kind} (int16)", label + tag, runs[tag], note))
             for kind, label, runs, note in rows:
                 wall = float(np.median([r["wall_s"] for r in runs]))
                 cpu = float(np.median([r["cpu_s"] for r in runs]))
@@ -685,6 +767,9 @@ def main(argv=None):
                     help="cold part: the chest CT as stored (133) and resampled to these slice counts")
     ap.add_argument("--cold-size", type=int, default=512, help="cold part: detector side, pixels")
     ap.add_argument("--cold-repeats", type=int, default=3)
+    ap.add_argument("--cold-baseline-src", type=Path, default=None,
+                    help="cold part: also time carmnav with PYTHONPATH set to this src folder (an earlier commit), "
+                         "alternating run by run")
     ap.add_argument("--blocked-sums", action="store_true",
                     help="the fast method's block cumulative sums at every size (the format of CTs above 2^25 "
                          "voxels), to time that format on smaller ones")

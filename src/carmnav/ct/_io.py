@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import gzip
+import mmap
 import os
 import re
 import zlib
@@ -101,6 +102,10 @@ try:
     _ISAL_ERRORS: tuple = (IsalError,)
 except ImportError:  # optional speed-up: the standard library's gzip does the same, about 2.7x slower
     _isal_decompress, _ISAL_ERRORS = None, ()
+try:  # ISA-L's streaming gzip reader (the C reader behind isal.igzip, which inflates without the GIL)
+    from isal.isal_zlib import _GzipReader as _IsalGzipReader
+except ImportError:
+    _IsalGzipReader = None
 
 
 def _gunzip(data: bytes) -> bytes:
@@ -112,11 +117,14 @@ def _gunzip(data: bytes) -> bytes:
 
 
 def _read_nifti(path: Path, float32: bool = False):
-    """NIfTI-1/2, plain or gzipped. A .gz file is decompressed whole first, so that a truncated or corrupt
-    stream (bad CRC, missing trailer) is reported, and the voxel data the header announces is checked against
-    the bytes present before any array is allocated. A plain file is memory-mapped by nibabel."""
+    """NIfTI-1/2, plain or gzipped. A .gz file read as float32 (``load_volume``) is streamed into the array by
+    :func:`_read_nifti_gz_float32`; otherwise (``load_labels``) it is decompressed whole first, so that a truncated
+    or corrupt stream (bad CRC, missing trailer) is reported, and the voxel data the header announces is checked
+    against the bytes present before any array is allocated. A plain file is memory-mapped by nibabel."""
     import nibabel as nib
 
+    if float32 and path.name.lower().endswith(".gz"):
+        return _read_nifti_gz_float32(path)
     try:
         if path.name.lower().endswith(".gz"):
             raw = _gunzip(path.read_bytes())
@@ -205,6 +213,291 @@ def _nifti_float32(img, raw: bytes | None, shape) -> np.ndarray:
     with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
         list(pool.map(slab, range(0, shape[2], step)))
     return out
+
+
+_GZ_CHUNK_BYTES = 16 << 20
+"""Decompressed bytes per chunk of :func:`_read_nifti_gz_float32`."""
+
+_GZ_BUFFERS = 6
+"""Chunk buffers of :class:`_Inflater`: enough for the inflation to run ahead while nibabel is imported and the
+header parsed (about 0.2 s)."""
+
+_GZ_INPUT_BYTES = 8 << 20
+"""Compressed bytes ISA-L's reader asks the file for at a time."""
+
+_DEFLATE_MAX_RATIO = 1032
+"""Deflate cannot expand its input more than about 1032 times (a run of one byte value coded at the longest
+match); a gzip stream of n bytes therefore holds fewer than 1032 n + 1032 * 64 kB decompressed bytes."""
+
+_GZ_ERRORS = (OSError, EOFError, zlib.error, ValueError)
+
+
+def _gzip_reader(f):
+    """A reader of the decompressed stream of the open binary file ``f`` with ``readinto``: ISA-L's C reader
+    (``isal.isal_zlib._GzipReader``: it inflates without the GIL) when installed, else the standard library's
+    ``gzip.GzipFile``. Both read every member of a multi-member file and check each member's CRC-32 and length
+    when they reach its end (a damaged or truncated stream raises)."""
+    if _isal_decompress is not None and _IsalGzipReader is not None:
+        try:
+            return _IsalGzipReader(f, _GZ_INPUT_BYTES)
+        except TypeError:  # a private class of isal's: another version may take other arguments
+            pass
+    return gzip.GzipFile(fileobj=f, mode="rb")
+
+
+def _read_fully(reader, view: memoryview) -> int:
+    """Fill ``view`` from ``reader``; the bytes read, fewer than ``len(view)`` only at the end of the stream."""
+    n = 0
+    while n < len(view):
+        k = reader.readinto(view[n:])
+        if not k:
+            break
+        n += k
+    return n
+
+
+def _damaged(path: Path, exc: BaseException) -> VolumeFileError:
+    return VolumeFileError(f"{path}: not a readable NIfTI file, damaged or truncated ({_one_line(exc)})")
+
+
+def _unadvised_bytes(n: int) -> np.ndarray:
+    """A uint8 buffer of ``n`` bytes from an anonymous map, without NumPy's huge-page advice (see
+    :mod:`carmnav._memory`: the first touch of an advised buffer may compact memory)."""
+    return np.frombuffer(mmap.mmap(-1, max(1, n), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS), dtype=np.uint8)
+
+
+class _Inflater:
+    """A worker thread that inflates a whole gzip file, in order, into chunk buffers of :data:`_GZ_CHUNK_BYTES`
+    (at most :data:`_GZ_BUFFERS` of them; a buffer is reused once the consumer has moved past it).
+
+    :meth:`pieces` yields the inflated bytes in order. The worker reads the stream to its end, so that its
+    members' CRC-32 and length trailers are checked; an error it meets is raised by :meth:`pieces`.
+    """
+
+    def __init__(self, f):
+        import queue
+        import threading
+
+        self._reader = _gzip_reader(f)
+        self._chunk = max(1, int(_GZ_CHUNK_BYTES))
+        self._free: queue.Queue = queue.Queue()
+        self._done: queue.Queue = queue.Queue()
+        self._made = 0
+        self._stop = threading.Event()
+        self.total = 0
+        self._thread = threading.Thread(target=self._run, name="carmnav-gunzip", daemon=True)
+        self._thread.start()
+
+    def _buffer(self) -> np.ndarray:
+        if self._made < _GZ_BUFFERS and self._free.empty():
+            self._made += 1
+            return _unadvised_bytes(self._chunk)
+        return self._free.get()
+
+    def _run(self) -> None:
+        try:
+            total = 0
+            while not self._stop.is_set():
+                buf = self._buffer()
+                if self._stop.is_set() or buf.size < self._chunk:
+                    return
+                k = _read_fully(self._reader, memoryview(buf))
+                total += k
+                if k:
+                    self._done.put(("chunk", buf, k))
+                if k < buf.size:
+                    break
+            self._done.put(("end", None, total))
+        except BaseException as e:  # handed to the consumer, which raises it
+            self._done.put(("error", e, 0))
+
+    def pieces(self):
+        """The inflated bytes in order, as uint8 views of the chunk buffers; a buffer goes back to the worker when
+        the next piece is asked for."""
+        while True:
+            kind, buf, k = self._done.get()
+            if kind == "error":
+                raise buf
+            if kind == "end":
+                self.total = k
+                return
+            try:
+                yield buf[:k]
+            finally:
+                self._free.put(buf)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._free.put(np.empty(0, dtype=np.uint8))  # wakes a worker waiting for a buffer
+        self._thread.join()
+        self._reader.close()
+
+
+class _Head:
+    """The first bytes of the inflated stream, gathered from :meth:`_Inflater.pieces` as far as asked for; the
+    rest of the piece that held the last byte asked for is kept in :attr:`rest`."""
+
+    def __init__(self, pieces):
+        self.bytes = bytearray()
+        self.rest = np.empty(0, dtype=np.uint8)
+        self._pieces = pieces
+
+    def take(self, n: int) -> bool:
+        """Gather the first ``n`` bytes; False when the stream ends before."""
+        while len(self.bytes) < n:
+            if not self.rest.size:
+                piece = next(self._pieces, None)
+                if piece is None:
+                    return False
+                self.rest = piece
+            t = min(n - len(self.bytes), self.rest.size)
+            self.bytes += self.rest[:t].tobytes()
+            self.rest = self.rest[t:]
+        return True
+
+
+def _nifti_head(path: Path, head: _Head):
+    """The nibabel image of a NIfTI file's header (and extensions) at the start of ``head``, whose data proxy is
+    never read, and the data offset; the header's bytes are gathered as far as the data offset."""
+    if not head.take(4) or (cls := _nifti_class(bytes(head.bytes[:4]))) is None:
+        raise VolumeFileError(f"{path}: not a NIfTI file (no NIfTI-1 or NIfTI-2 header); check the file")
+    size = cls.header_class.template_dtype.itemsize  # 348 or 540
+    head.take(size + 4)  # the header, then the 4 bytes of the extension flag
+    if len(head.bytes) < size:
+        raise VolumeFileError(f"{path}: NIfTI file is truncated: its header needs {size} bytes, the file holds "
+                              f"{len(head.bytes)}")
+    try:
+        offset = int(cls.header_class(binaryblock=bytes(head.bytes[:size]), check=False).get_data_offset())
+    except Exception as e:  # nibabel raises assorted errors on corrupt headers
+        raise VolumeFileError(f"{path}: not a readable NIfTI file ({_one_line(e)})") from None
+    if offset > len(head.bytes):  # extensions between the header and the data
+        if offset > _DEFLATE_MAX_RATIO * (path.stat().st_size + (64 << 10)):
+            raise VolumeFileError(f"{path}: NIfTI header is corrupt: its data offset {offset} lies beyond what the "
+                                  "compressed file can hold")
+        head.take(offset)
+    try:
+        img = cls.from_bytes(bytes(head.bytes))
+        data_offset = int(img.dataobj.offset)
+    except Exception as e:
+        raise VolumeFileError(f"{path}: not a readable NIfTI file ({_one_line(e)})") from None
+    if not head.take(data_offset):
+        raise VolumeFileError(f"{path}: NIfTI file is truncated: its data starts at byte {data_offset}, the file "
+                              f"holds {len(head.bytes)}")
+    return img, data_offset
+
+
+class _Float32Sink:
+    """Converts the voxel bytes of a NIfTI file, given in order in pieces of any length, into a flat float32
+    array: the file's values times slope plus intercept as nibabel's ArrayProxy applies them (see
+    :func:`_nifti_float32`). Bytes past the voxels the header announces are ignored."""
+
+    def __init__(self, out_flat: np.ndarray, dtype: np.dtype, slope, inter):
+        self.out, self.dtype = out_flat, dtype
+        self.slope, self.inter = slope, inter
+        self.unscaled = slope == 1.0 and inter == 0.0
+        self.exact32 = not self.unscaled and _float32_scaling_is_exact(dtype, float(slope), float(inter))
+        self.filled = 0
+        self._carry = np.empty(0, dtype=np.uint8)  # the first bytes of a voxel that a piece's end cut
+
+    def feed(self, data: np.ndarray) -> None:
+        size = self.dtype.itemsize
+        if self._carry.size:
+            k = size - self._carry.size
+            first, data = np.concatenate([self._carry, data[:k]]), data[k:]
+            self._carry = first if first.size < size else np.empty(0, dtype=np.uint8)
+            if first.size < size:
+                return
+            self._convert(first)
+        n = min(data.size // size, self.out.size - self.filled)
+        if n:
+            self._convert(data[:n * size])
+        if self.filled < self.out.size and data.size > n * size:
+            self._carry = data[n * size:].copy()
+
+    def _convert(self, raw: np.ndarray) -> None:
+        part = raw.view(self.dtype)
+        dst = self.out[self.filled:self.filled + part.size]
+        if self.exact32:  # integers times an integer slope plus an integer: exact in float32
+            np.multiply(part, np.float32(self.slope), out=dst, casting="unsafe")
+            dst += np.float32(self.inter)
+        elif self.unscaled:
+            np.copyto(dst, part, casting="unsafe")
+        else:  # as ArrayProxy does: the file's values times slope plus inter, in nibabel's dtype
+            from nibabel.volumeutils import apply_read_scaling
+
+            np.copyto(dst, apply_read_scaling(part, self.slope, self.inter), casting="unsafe")
+        self.filled += part.size
+
+
+def _read_nifti_gz_float32(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A gzipped NIfTI-1/2 file's voxels as float32 (I, J, K), Fortran-ordered, and ``ct_from_voxel``, inflated
+    straight into that array: the same values as ``np.asanyarray(nib.load(path).dataobj).astype(np.float32)``.
+
+    A worker thread (:class:`_Inflater`) inflates the stream from its first byte, chunk by chunk (ISA-L releases
+    the GIL while it inflates), while this thread imports nibabel, parses the header from the first chunk and
+    converts each finished chunk into its place in the float32 array (:class:`_Float32Sink`): the import, the
+    conversion and the first touch of the array's pages overlap the single-threaded inflation, and neither the
+    whole compressed nor the whole decompressed file is ever held in memory. The stream is read to its end before
+    the array is returned, so that a damaged or truncated file (bad CRC, missing trailer, fewer voxels than the
+    header announces) is reported; the voxel bytes the header announces are checked against the most the
+    compressed file can hold before the array is allocated, and the array's memory (an anonymous map,
+    :func:`carmnav._memory.empty`) is committed only as the voxels arrive.
+    """
+    try:
+        f = open(path, "rb")
+    except OSError as e:
+        raise VolumeFileError(f"{path}: not a readable NIfTI file ({_one_line(e)})") from None
+    with f:
+        inflater = _Inflater(f)  # inflates while nibabel is imported and the header parsed
+        try:
+            return _fill_from_stream(path, inflater)
+        except VolumeFileError:
+            raise
+        except (*_GZ_ERRORS, *_ISAL_ERRORS) as e:
+            raise _damaged(path, e) from None
+        finally:
+            inflater.close()
+
+
+def _fill_from_stream(path: Path, inflater: _Inflater) -> tuple[np.ndarray, np.ndarray]:
+    """The body of :func:`_read_nifti_gz_float32`, consuming ``inflater``'s pieces."""
+    import nibabel  # noqa: F401  (its import overlaps the inflation the caller started)
+
+    pieces = inflater.pieces()
+    head = _Head(pieces)
+    img, offset = _nifti_head(path, head)
+    header, proxy = img.header, img.dataobj
+    try:
+        shape = tuple(int(n) for n in header.get_data_shape())
+        dtype = np.dtype(header.get_data_dtype())
+        slope, inter = np.asanyarray(proxy.slope), np.asanyarray(proxy.inter)
+        affine = np.asarray(img.affine, dtype=float)
+    except Exception as e:  # nibabel raises assorted errors on corrupt headers
+        raise VolumeFileError(f"{path}: not a readable NIfTI file ({_one_line(e)})") from None
+    count = int(np.prod(shape, dtype=object))
+    need = offset + count * dtype.itemsize
+    most = _DEFLATE_MAX_RATIO * (path.stat().st_size + (64 << 10))
+    if need > most:
+        raise VolumeFileError(f"{path}: NIfTI file is truncated or its header is corrupt: data shape {shape} needs "
+                              f"{need} bytes, the compressed file can hold at most {most}")
+    if len(shape) > 3 and all(n == 1 for n in shape[3:]):
+        shape = shape[:3]
+    if len(shape) != 3:
+        raise VolumeFileError(
+            f"{path}: not a 3D volume (data shape {shape}); give a single 3D CT, not a 2D image or a series"
+        )
+    if not (np.issubdtype(dtype, np.number) or dtype.kind == "b"):
+        raise VolumeFileError(f"{path}: voxel type {dtype} is not numeric")
+    out = empty(shape, dtype=np.float32, order="F")
+    sink = _Float32Sink(out.reshape(-1, order="F"), dtype, slope, inter)  # a view: NIfTI's voxel order is Fortran's
+    sink.feed(np.frombuffer(bytes(head.bytes[offset:]), dtype=np.uint8))
+    sink.feed(head.rest)
+    for piece in pieces:
+        sink.feed(piece)
+    if sink.filled < count:
+        raise VolumeFileError(f"{path}: NIfTI file is truncated or its header is corrupt: data shape {shape} needs "
+                              f"{need} bytes, the file holds {inflater.total}")
+    return out, affine
 
 
 def _float32_scaling_is_exact(dtype, slope: float, inter: float) -> bool:
