@@ -202,30 +202,45 @@ def main():
         print(f"  in the code: SIMILARITY_THRESHOLD_GC = {reg.SIMILARITY_THRESHOLD_GC}, "
               f"STRUCTURE_MAX = {reg.STRUCTURE_MAX}" + ("" if (g, f) == (reg.SIMILARITY_THRESHOLD_GC,
                                                                      reg.STRUCTURE_MAX) else "  (DIFFERENT)"))
+        # The covariance is calibrated over the cases the verdict passes: on the phantom the thresholds just chosen
+        # (the code's, when it is up to date), on another scene the code's own (that scene does not retune them).
+        g_cal, f_cal = (g, f) if args.scene == "phantom" else (
+            reg.SIMILARITY_THRESHOLD_GC, np.inf if reg.STRUCTURE_MAX is None else reg.STRUCTURE_MAX)
         for nv in args.views:
             recs = out["tuning"][nv]
             good = [d for d in recs if d["final_mtre_mm"] <= RIGHT_MM and _rest_of_verdict(d)
-                    and d["verdict_stats"]["similarity"] >= g and d["verdict_stats"]["structure"] <= f
+                    and d["verdict_stats"]["similarity"] >= g_cal and d["verdict_stats"]["structure"] <= f_cal
                     and d["covariance_centre"] is not None]
             if len(good) < 5:
                 print(f"  {nv} view(s): {len(good)} right passing cases, too few to calibrate the covariance")
                 continue
             m2 = np.array([mahalanobis_t(d) for d in good])
             k = float(np.quantile(m2, 0.95) / CHI2_3_95)
-            print(f"  {nv} view(s): COVARIANCE_SCALE[{nv}] = {k:.3g} (std x {np.sqrt(k):.2f}; from {len(good)} "
-                  f"cases; median squared distance {np.median(m2):.3g}); in the code: {reg.COVARIANCE_SCALE.get(nv)}")
+            # The phantom calibrates the first tier; the chest CT, whose residuals are more structured, the second.
+            k_name, s_name = (("COVARIANCE_SCALE", "COVARIANCE_STRUCTURE_MAX") if args.scene == "phantom" else
+                              ("COVARIANCE_SCALE_STRUCTURED", "COVARIANCE_STRUCTURE_MAX_STRUCTURED"))
+            print(f"  {nv} view(s): {k_name}[{nv}] = {k:.3g} (std x {np.sqrt(k):.2f}; from {len(good)} "
+                  f"cases; median squared distance {np.median(m2):.3g}); in the code: "
+                  f"{getattr(reg, k_name, {}).get(nv)}")
             st = np.array([d["verdict_stats"]["structure"] for d in good])
+            below = int(np.sum(st <= reg.COVARIANCE_STRUCTURE_MAX.get(nv, -np.inf))) if args.scene != "phantom" else 0
             print(f"  {nv} view(s): residual structure of those cases {st.min():.3g}-{st.max():.3g}: "
-                  f"COVARIANCE_STRUCTURE_MAX[{nv}] = 1.5 x {st.max():.3g} = {1.5 * st.max():.3g} (the calibration's "
-                  f"domain); in the code: {reg.COVARIANCE_STRUCTURE_MAX.get(nv)}")
+                  f"{s_name}[{nv}] = 1.5 x {st.max():.3g} = {1.5 * st.max():.3g} (the calibration's "
+                  f"domain); in the code: {getattr(reg, s_name, {}).get(nv)}"
+                  + (f"; {below} of them within the first tier's COVARIANCE_STRUCTURE_MAX" if below else ""))
     if not args.skip_validation:
         print(f"\nvalidation seeds {args.val_seeds} ({args.val_n} cases per view count; full register, "
               f"the code's constants: SIMILARITY_THRESHOLD_GC {reg.SIMILARITY_THRESHOLD_GC}, STRUCTURE_MAX "
-              f"{reg.STRUCTURE_MAX}, COVARIANCE_SCALE {reg.COVARIANCE_SCALE})")
+              f"{reg.STRUCTURE_MAX}, COVARIANCE_SCALE {reg.COVARIANCE_SCALE} up to structure "
+              f"{reg.COVARIANCE_STRUCTURE_MAX}, COVARIANCE_SCALE_STRUCTURED {reg.COVARIANCE_SCALE_STRUCTURED} up to "
+              f"{reg.COVARIANCE_STRUCTURE_MAX_STRUCTURED}, depth_render_method "
+              f"{reg.RegistrationSettings().depth_render_method!r})")
         code = f"g{reg.SIMILARITY_THRESHOLD_GC}-f{reg.STRUCTURE_MAX}-c{reg.COVARIANCE_SCALE.get(1)}-" \
                f"{reg.COVARIANCE_SCALE.get(2)}-smax{reg.COVARIANCE_STRUCTURE_MAX.get(1)}-" \
-               f"{reg.COVARIANCE_STRUCTURE_MAX.get(2)}-" \
-               f"s{reg.RegistrationSettings().capture_starts}"
+               f"{reg.COVARIANCE_STRUCTURE_MAX.get(2)}-t{reg.COVARIANCE_SCALE_STRUCTURED.get(1)}-" \
+               f"{reg.COVARIANCE_SCALE_STRUCTURED.get(2)}-{reg.COVARIANCE_STRUCTURE_MAX_STRUCTURED.get(1)}-" \
+               f"{reg.COVARIANCE_STRUCTURE_MAX_STRUCTURED.get(2)}-" \
+               f"s{reg.RegistrationSettings().capture_starts}-d{reg.RegistrationSettings().depth_render_method}"
         print(f"{'views':<8} {'starts':<14} {'n':>3} {'success<1mm':>11} {'median mTRE':>11} {'median t':>8} "
               f"{'attempts':>8} {'right':>5} {'false fail':>10} {'wrong':>5} {'false succ':>10} {'coverage 95%':>13}")
         for nv in args.views:

@@ -39,7 +39,8 @@ def test_settings_are_frozen_and_carry_the_named_thresholds():
         assert doc is not None, name
         assert re.search(r"commit\s+[0-9a-f]{7}", doc.group(1)) and ("case" in doc.group(1)), name
     # The tuned ones name the script and the seeds that chose them.
-    for name in ("SIMILARITY_THRESHOLD_GC", "STRUCTURE_MAX", "COVARIANCE_SCALE", "COVARIANCE_STRUCTURE_MAX"):
+    for name in ("SIMILARITY_THRESHOLD_GC", "STRUCTURE_MAX", "COVARIANCE_SCALE", "COVARIANCE_STRUCTURE_MAX",
+                 "COVARIANCE_SCALE_STRUCTURED", "COVARIANCE_STRUCTURE_MAX_STRUCTURED"):
         doc = re.search(rf'^{name} = .*?\n"""(.*?)"""', src, re.S | re.M)
         assert doc is not None and "registration_verdict.py" in doc.group(1) and "seeds" in doc.group(1), name
     with pytest.raises(TypeError, match="unexpected keyword"):
@@ -104,7 +105,13 @@ def test_verdict_from_the_final_values(problem):
 
 
 def test_verdict_flags_a_structured_residual_and_calibration_applies_only_to_its_kind(problem):
-    from carmnav.registration._register import COVARIANCE_SCALE, COVARIANCE_STRUCTURE_MAX, _covariance_scale
+    from carmnav.registration._register import (
+        COVARIANCE_SCALE,
+        COVARIANCE_SCALE_STRUCTURED,
+        COVARIANCE_STRUCTURE_MAX,
+        COVARIANCE_STRUCTURE_MAX_STRUCTURED,
+        _covariance_scale,
+    )
 
     pb = problem
     beam = pb.views[0].projector.beam_direction
@@ -123,7 +130,12 @@ def test_verdict_flags_a_structured_residual_and_calibration_applies_only_to_its
     assert _covariance_scale(pb, ok, None, 0.9 * f_max) == k  # gc, scatter, no mask, converged, reliable depth
     assert _covariance_scale(pb, bad, None, 0.9 * f_max) is None  # not converged: no calibration claimed
     assert _covariance_scale(pb, ok, np.ones(3, bool), 0.9 * f_max) is None  # a mask: not the calibrated kind
-    # a residual more structured than any calibration case: outside the calibration's domain
-    assert _covariance_scale(pb, ok, None, 1.1 * f_max) is None
+    # more structured than the phantom's calibration cases: the second tier (the chest CT's), then none
+    f2_max = COVARIANCE_STRUCTURE_MAX_STRUCTURED[1]
+    assert f_max < f2_max and COVARIANCE_SCALE_STRUCTURED[1] != k
+    assert _covariance_scale(pb, ok, None, 1.1 * f_max) == COVARIANCE_SCALE_STRUCTURED[1]
+    assert _covariance_scale(pb, ok, None, f2_max) == COVARIANCE_SCALE_STRUCTURED[1]
+    assert _covariance_scale(pb, bad, None, 1.1 * f_max) is None
+    assert _covariance_scale(pb, ok, None, 1.01 * f2_max) is None
     assert _covariance_scale(pb, ok, None, float("nan")) is None
     assert _covariance_scale(pb, ok, None, None) is None  # no structure statistic (a metric without a pixel layout)

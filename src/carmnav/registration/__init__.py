@@ -31,7 +31,9 @@ from carmnav.registration._pose import cov_about_origin, offset_params, perturb
 from carmnav.registration._register import (
     AT_BOUND_FRACTION,
     COVARIANCE_SCALE,
+    COVARIANCE_SCALE_STRUCTURED,
     COVARIANCE_STRUCTURE_MAX,
+    COVARIANCE_STRUCTURE_MAX_STRUCTURED,
     DEPTH_STD_MAX_MM,
     NCC_THRESHOLD,
     NCC_THRESHOLD_MASKED,
@@ -50,7 +52,9 @@ from carmnav.registration._views import View, as_views
 __all__ = [
     "AT_BOUND_FRACTION",
     "COVARIANCE_SCALE",
+    "COVARIANCE_SCALE_STRUCTURED",
     "COVARIANCE_STRUCTURE_MAX",
+    "COVARIANCE_STRUCTURE_MAX_STRUCTURED",
     "DEPTH_STD_MAX_MM",
     "METRICS",
     "NCC_THRESHOLD",

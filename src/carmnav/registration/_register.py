@@ -102,6 +102,21 @@ the chest CT (structure 9.8-34 one view, 31-56 biplane) the phantom's factors co
 (benchmarks/README_registration.md). The 1.5 leaves room for the spread between cases of one scene; it was set
 knowing the chest CT's range from the previous validation."""
 
+COVARIANCE_SCALE_STRUCTURED = {1: 417.0, 2: 40.8}
+"""The second tier of the calibration: the factor for runs whose final residual is more structured than
+:data:`COVARIANCE_STRUCTURE_MAX` and at most :data:`COVARIANCE_STRUCTURE_MAX_STRUCTURED`, computed as
+:data:`COVARIANCE_SCALE` is but on the chest CT (T12 + L1; benchmarks/registration_verdict.py ``--scene chest``,
+tuning seeds 101 and 102, restarts 0, the verdict's thresholds as in the code, at commit 836fe26): one view 417 (std
+x 20.4) from the 20 right passing cases of ``--views 1 --tune-n 40 16``, biplane 40.8 (std x 6.4) from the 24 of
+``--tune-n 20 8``. Large because on that scene the error is a systematic offset (one view's depth along the beam;
+biplane a few tenths of a millimetre) far beyond the noise model (median squared distance 1720 and 282 against
+the chi-square(3) median 2.37)."""
+
+COVARIANCE_STRUCTURE_MAX_STRUCTURED = {1: 58.4, 2: 91.0}
+"""The second tier's domain: 1.5 x the largest residual structure of the cases
+:data:`COVARIANCE_SCALE_STRUCTURED` was computed from (38.9 one view, 60.7 biplane; the same tuning runs of
+benchmarks/registration_verdict.py, seeds 101 and 102, which print them). Above it no calibration is claimed."""
+
 NCC_THRESHOLD = 0.9
 """Default ``ncc_threshold`` (every view's final NCC must reach it) without a mask."""
 
@@ -255,12 +270,13 @@ class Result:
         pixel noise is correlated, pessimistic when the residual is mostly model mismatch).
     covariance_centre : the same about ``centre_tracker`` (the target centre, tracker frame, mm): rotation and
         translation decoupled there.
-    covariance_calibrated : True when :data:`COVARIANCE_SCALE` holds a calibration for this many views and the
-        run is of the kind it was calibrated on (gradient correlation, scatter field, no mask, converged, a final
-        residual no more structured than the calibration's, :data:`COVARIANCE_STRUCTURE_MAX`):
-        the covariances are then the noise-model estimate times ``covariance_scale``, whose 95 % ellipsoid held on
-        the validation seeds of benchmarks/registration_verdict.py (the phantom scene; the chest CT's residuals lie
-        outside the domain, and there the factors did not cover the errors). False otherwise
+    covariance_calibrated : True when a calibration holds for this many views and the run is of the kind it was
+        calibrated on (gradient correlation, scatter field, no mask, converged, one view's depth reliable) with a
+        final residual inside one of its two domains: no more structured than the phantom's calibration cases
+        (:data:`COVARIANCE_STRUCTURE_MAX`, factor :data:`COVARIANCE_SCALE`), or than the chest CT's
+        (:data:`COVARIANCE_STRUCTURE_MAX_STRUCTURED`, factor :data:`COVARIANCE_SCALE_STRUCTURED`). The
+        covariances are then the noise-model estimate times ``covariance_scale``, whose 95 % ellipsoid was checked
+        on the validation seeds of benchmarks/registration_verdict.py for each scene. False otherwise
         (``covariance_scale`` 1: the noise-model estimate, not a confidence region). ``depth_std_mm`` is always
         from the noise-model estimate.
     verdict_stats : the verdict's statistics: ``similarity``, ``structure`` (F of the final residual at the
@@ -1075,18 +1091,26 @@ def _structure(pb: _Problem, final: _Final) -> float | None:
 
 
 def _covariance_scale(pb: _Problem, v: _Verdict, mask, structure: float | None) -> float | None:
-    """The calibration factor of :data:`COVARIANCE_SCALE` when it applies to this run (the default metric "gc",
-    the scatter field, no mask, a converged verdict, the residual's ``structure`` within
-    :data:`COVARIANCE_STRUCTURE_MAX` and, for one view, a reliable depth), else None."""
+    """The calibration factor that applies to this run (the default metric "gc", the scatter field, no mask, a
+    converged verdict and, for one view, a reliable depth): :data:`COVARIANCE_SCALE` when the residual's
+    ``structure`` is within :data:`COVARIANCE_STRUCTURE_MAX` (the phantom's calibration),
+    :data:`COVARIANCE_SCALE_STRUCTURED` when it is above that and within
+    :data:`COVARIANCE_STRUCTURE_MAX_STRUCTURED` (the chest CT's); else None."""
     k = COVARIANCE_SCALE.get(len(pb.views))
     s = pb.settings
     if k is None or pb.metric.name != "gc" or not s.scatter or mask is not None or not v.converged:
         return None
-    if structure is None or not structure <= COVARIANCE_STRUCTURE_MAX.get(len(pb.views), -np.inf):
+    if structure is None or not np.isfinite(structure):
         return None
     if len(pb.views) == 1 and not v.depth_reliable:
         return None
-    return float(k)
+    n = len(pb.views)
+    if structure <= COVARIANCE_STRUCTURE_MAX.get(n, -np.inf):
+        return float(k)
+    k2 = COVARIANCE_SCALE_STRUCTURED.get(n)
+    if k2 is not None and structure <= COVARIANCE_STRUCTURE_MAX_STRUCTURED.get(n, -np.inf):
+        return float(k2)
+    return None
 
 
 def _parabola(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
