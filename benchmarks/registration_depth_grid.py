@@ -14,6 +14,8 @@ the patient CT itself (no resampling), the floor. Signed depth: the error of the
 (+: the true centre lies further from the source than the registered one).
 
     NUMBA_NUM_THREADS=2 python benchmarks/registration_depth_grid.py --n 3
+    NUMBA_NUM_THREADS=2 python benchmarks/registration_depth_grid.py --ablation --n 4
+    NUMBA_NUM_THREADS=2 python benchmarks/registration_depth_grid.py --compare-methods phantom chest --n 20
 """
 
 from __future__ import annotations
@@ -65,6 +67,82 @@ def _cases(scene: str, shifts, factor: float, n: int, start_mm: float, start_deg
     return rows
 
 
+ABLATIONS = {
+    "default": {},
+    "metric ncc": {"options": {"metric": "ncc"}},
+    "depth_margin_mm 60": {"options": {"depth_margin_mm": 60.0}},
+    "depth_margin_mm 40": {"options": {"depth_margin_mm": 40.0}},
+    "depth_margin_mm 20": {"options": {"depth_margin_mm": 20.0}},
+    "no scatter field": {"options": {"scatter": False}},
+    "no narrow scatter round": {"options": {"fine_scatter_rounds": 0}},
+    "depth_render_method joseph": {"options": {"depth_render_method": "joseph"}},
+    "planning CT smoothed 0.5 voxel": {"smooth_voxels": 0.5},
+    "X-rays without scatter": {"xray_scatter": False},
+}
+"""``--ablation``: variants of the registration (RegistrationSettings options) and of the data, on the verdict
+benchmark's own scene (its planning CT: grid shift 0.37, 15 HU noise)."""
+
+
+def _ablation(scene: str, n: int, start_mm: float, start_deg: float) -> None:
+    from dataclasses import replace
+
+    from scipy.ndimage import gaussian_filter
+
+    from carmnav.ct import Volume
+    from carmnav.evaluation import _registration as ev
+    from carmnav.geometry import apply
+    from carmnav.registration import mtre, offset_params, perturb, prepared_volume, random_offsets, register
+    from carmnav.xray import PhysicsModel, physics_from_mass
+
+    key = ev.scene_key(scene=scene)
+    dv, pts, truth, projectors, mass, materials, box, _ = ev._physics_scene(*key)
+    proj = projectors[0]
+    beam = np.asarray(proj.beam_direction, dtype=float)
+    c_tr = apply(truth, pts.mean(axis=0))
+    offs = random_offsets(n, start_mm, start_deg, 7)
+    print(f"{'variant':<32} {'depth':>9} {'sd':>6} {'lateral':>8} {'mTRE':>8} {'< 1 mm':>7}")
+    for name, v in ABLATIONS.items():
+        vol = dv
+        if v.get("smooth_voxels"):
+            plan, _ = ev.physics_planning_ct(key)
+            vol = prepared_volume(Volume(gaussian_filter(np.asarray(plan.hu, np.float32), v["smooth_voxels"]),
+                                         plan.ct_from_voxel))
+        model = PhysicsModel() if v.get("xray_scatter", True) else replace(PhysicsModel(), scatter=None)
+        depth, lateral, err = [], [], []
+        for k in range(n):
+            rng = np.random.default_rng(1000 + k)
+            xr = [(physics_from_mass(mass[0], proj, model, rng=rng, materials=materials).log, proj)]
+            res = register(vol, xr, perturb(truth, offs[k], c_tr), roi=box, restarts=0, **v.get("options", {}))
+            e = offset_params(truth, res.tracker_from_ct, res.centre_tracker)[3:]
+            depth.append(float(e @ beam))
+            lateral.append(float(np.linalg.norm(e - (e @ beam) * beam)))
+            err.append(mtre(res.tracker_from_ct, truth, pts))
+        d = np.array(depth)
+        print(f"{name:<32} {d.mean():+6.2f} mm {d.std():6.2f} {np.mean(lateral):5.2f} mm {np.median(err):5.2f} mm "
+              f"{np.mean(np.array(err) < 1.0):7.0%}", flush=True)
+
+
+def _compare_methods(scenes, n: int) -> None:
+    """Both depth render methods on the verdict benchmark's tuning cases (seed 101: starts within 30 mm / 15 deg,
+    full register with restarts), per scene: the choice of the default is made on tuning seeds, not validation
+    ones."""
+    from carmnav.evaluation._registration import physics_registration_case, physics_registration_cases
+
+    print(f"{'scene':<8} {'method':<7} {'n':>3} {'< 1 mm':>7} {'median':>9} {'p90':>9} {'max':>8} {'> 2 mm':>6} "
+          f"{'called > 2 mm':>13} {'median time':>11}")
+    for scene in scenes:
+        cases = physics_registration_cases(n, seed=101, views=1, max_translation_mm=30.0, max_rotation_deg=15.0,
+                                           scene=scene)
+        for method in ("fast", "joseph"):
+            recs = [physics_registration_case(**p, options={"depth_render_method": method}) for p in cases.values()]
+            m = np.array([r["final_mtre_mm"] for r in recs])
+            called = np.array([r["converged"] and r["depth_reliable"] for r in recs])
+            t = np.median([r["register_time_s"] for r in recs])
+            print(f"{scene:<8} {method:<7} {len(m):>3} {np.mean(m < 1):>7.0%} {np.median(m):6.3f} mm "
+                  f"{np.quantile(m, 0.9):6.3f} mm {m.max():5.2f} mm {int(np.sum(m > 2)):>6} "
+                  f"{int(np.sum(called & (m > 2))):>13} {t:9.2f} s", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default="phantom", choices=["phantom", "chest"])
@@ -77,11 +155,25 @@ def main() -> None:
     ap.add_argument("--noise-seed", type=int, default=1)
     ap.add_argument("--methods", nargs="+", default=["fast", "joseph"], choices=["fast", "joseph"],
                     help="RegistrationSettings.depth_render_method values to compare")
+    ap.add_argument("--ablation", action="store_true",
+                    help="instead: registration and data variants on the verdict benchmark's planning CT")
+    ap.add_argument("--compare-methods", nargs="*", choices=["phantom", "chest"], default=None,
+                    help="instead: fast against joseph on the verdict benchmark's tuning cases of these scenes")
     args = ap.parse_args()
+    if args.compare_methods:
+        print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, NUMBA_NUM_THREADS="
+              f"{os.environ.get('NUMBA_NUM_THREADS', 'default')}; {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} "
+              f"UTC; load {os.getloadavg()[0]:.2f}; one view, {args.n} tuning cases (seed 101) per scene and method")
+        _compare_methods(args.compare_methods, args.n)
+        return
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, NUMBA_NUM_THREADS="
           f"{os.environ.get('NUMBA_NUM_THREADS', 'default')}; {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC; "
           f"load {os.getloadavg()[0]:.2f}; scene {args.scene}, AP 256^2 at 1.2 mm, planning voxel {args.factor:g}x, "
           f"{args.n} starts within {args.start_mm:g} mm / {args.start_deg:g} deg per row, restarts 0")
+    if args.ablation:
+        print("ablation on the verdict benchmark's planning CT (grid shift 0.37, 15 HU noise), physics X-rays")
+        _ablation(args.scene, args.n, args.start_mm, args.start_deg)
+        return
     rows = _cases(args.scene, args.shifts, args.factor, args.n, args.start_mm, args.start_deg, args.noise_seed,
                   args.methods)
     for method in args.methods:

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from carmnav.errors import InputError
-from carmnav.registration import mtre, perturb, prepared_volume, register_once
 from carmnav.registration import _register as reg
+from carmnav.registration import mtre, perturb, prepared_volume, register_once
 
 OFFSET = np.r_[np.deg2rad([1.0, -1.0, 0.5]), 2.0, -1.5, 2.0]
 
