@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pytest
+from cache_helpers import is_mapped
 
 from carmnav.ct import load_volume, save_volume
 from carmnav.drr import render
@@ -24,17 +25,6 @@ def _renders(dv, scene, levels=(0, 1, 2, CACHED_LEVELS, CACHED_LEVELS + 1)):
     return [render(dv, scene.truth, p, level=lv, method="fast") for lv in levels]
 
 
-def _mapped(a) -> bool:
-    """Whether the array's memory is a mapped file (np.asarray of a np.memmap is a plain view of the mmap)."""
-    import mmap
-
-    while a is not None:
-        if isinstance(a, np.memmap | mmap.mmap):
-            return True
-        a = getattr(a, "base", None)
-    return False
-
-
 def _snapshot(folder):
     return {p.name: (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(folder.iterdir())}
 
@@ -46,7 +36,7 @@ def test_second_call_hits_and_renders_as_a_fresh_preparation(ct_file, scene, tmp
     dv1, info1 = cached_prepared_volume(ct, tmp_path / "cache")
     dv2, info2 = cached_prepared_volume(ct, tmp_path / "cache")
     assert (info1.status, info2.status) == ("miss", "hit") and info1.key == info2.key
-    assert _mapped(dv2.mu) and not _mapped(dv1.mu)  # loaded memory-mapped, not decoded
+    assert is_mapped(dv2.mu) and not is_mapped(dv1.mu)  # loaded memory-mapped, not decoded
     # Independent expectation: the CT read and prepared anew, as registration does without a cache.
     fresh = prepared_volume(load_volume(ct))
     assert np.array_equal(dv2.mu, fresh.mu) and np.allclose(dv2.ct_from_voxel, fresh.ct_from_voxel, atol=0)

@@ -8,6 +8,7 @@ import os
 
 import numpy as np
 import pytest
+from cache_helpers import is_mapped
 
 from carmnav.ct import load_volume
 from carmnav.drr import DRRVolume, render
@@ -25,16 +26,6 @@ def _renders(dv, scene, levels=(0, 1, 2), method="fast"):
     """An AP and a lateral render per level (two ray axes each), as registration makes them."""
     return [render(dv, scene.truth, p.downsampled(2), level=lv, method=method)
             for lv in levels for p in scene.projectors]
-
-
-def _mapped(a) -> bool:
-    import mmap
-
-    while a is not None:
-        if isinstance(a, np.memmap | mmap.mmap):
-            return True
-        a = getattr(a, "base", None)
-    return False
 
 
 def _layouts(dv, levels=(0, 1, 2)):
@@ -56,7 +47,7 @@ def test_adopted_layouts_render_as_the_ct_prepared_anew(ct_file, scene, tmp_path
     assert hit.status == "hit" and hit.layouts == 6 and _layouts(dv2) == []  # checked and adopted on use only
     again = _renders(dv2, scene)
     lays = _layouts(dv2)
-    assert len(lays) == 6 and all(_mapped(lay.mu) and _mapped(lay.prefix[0]) for lay in lays)
+    assert len(lays) == 6 and all(is_mapped(lay.mu) and is_mapped(lay.prefix[0]) for lay in lays)
     assert dv2.cache_log == {"adopted": 6, "dropped": []}
     # Independent expectation: the CT read and prepared anew (no cache), its layouts built by the kernels.
     fresh = prepared_volume(load_volume(ct_file))
