@@ -16,6 +16,8 @@ the patient CT itself (no resampling), the floor. Signed depth: the error of the
     NUMBA_NUM_THREADS=2 python benchmarks/registration_depth_grid.py --n 3
     NUMBA_NUM_THREADS=2 python benchmarks/registration_depth_grid.py --ablation --n 4
     NUMBA_NUM_THREADS=2 python benchmarks/registration_depth_grid.py --compare-methods phantom chest --n 20
+    NUMBA_NUM_THREADS=2 python benchmarks/registration_depth_grid.py --scene chest --n 3 --methods fast
+    python benchmarks/registration_depth_grid.py --scene chest --extent
 """
 
 from __future__ import annotations
@@ -143,6 +145,32 @@ def _compare_methods(scenes, n: int) -> None:
                   f"{int(np.sum(called & (m > 2))):>13} {t:9.2f} s", flush=True)
 
 
+def _extent(scene: str) -> None:
+    """Where the patient CT's faces lie from the target centre, how much of each face is tissue, and the X-ray's
+    field of view at the target: a face that cuts the body inside that field shows as an edge in the DRR."""
+    from carmnav.evaluation import _registration as ev
+    from carmnav.geometry import apply
+
+    key = ev.scene_key(scene=scene)
+    _, pts, truth, projectors, _, _, _, _ = ev._physics_scene(*key)
+    patient, _ = ev._target_scene(scene, 0, 1.0)
+    proj = projectors[0]
+    c_ct = pts.mean(axis=0)
+    half = 0.5 * proj.size_px[1] * proj.pixel_spacing_mm[1] / proj.magnification_at(apply(truth, c_ct)[None])[0]
+    hu = np.asarray(patient.hu)
+    a = np.asarray(patient.ct_from_voxel, dtype=float)
+    print(f"{scene}: shape {patient.shape}, spacing {np.round(patient.spacing, 3).tolist()} mm; field of view at the "
+          f"target +-{half:.0f} mm (AP, across the image)")
+    for axis in range(3):
+        for end in (0, patient.shape[axis] - 1):
+            face = np.take(hu, end, axis=axis)
+            ijk = np.zeros(3)
+            ijk[axis] = end
+            d = abs(float((apply(a, ijk[None])[0] - c_ct) @ (a[:3, axis] / np.linalg.norm(a[:3, axis]))))
+            print(f"  face voxel axis {axis} = {end}: {d:.0f} mm from the target centre, tissue (> -500 HU) "
+                  f"{float((face > -500).mean()):.0%} of it")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default="phantom", choices=["phantom", "chest"])
@@ -157,9 +185,14 @@ def main() -> None:
                     help="RegistrationSettings.depth_render_method values to compare")
     ap.add_argument("--ablation", action="store_true",
                     help="instead: registration and data variants on the verdict benchmark's planning CT")
+    ap.add_argument("--extent", action="store_true",
+                    help="instead: the patient CT's faces against the target and the field of view")
     ap.add_argument("--compare-methods", nargs="*", choices=["phantom", "chest"], default=None,
                     help="instead: fast against joseph on the verdict benchmark's tuning cases of these scenes")
     args = ap.parse_args()
+    if args.extent:
+        _extent(args.scene)
+        return
     if args.compare_methods:
         print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, NUMBA_NUM_THREADS="
               f"{os.environ.get('NUMBA_NUM_THREADS', 'default')}; {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} "
