@@ -206,7 +206,7 @@ class DRRVolume:
         if self._mu is None:
             with self._lock:
                 if self._mu is None:
-                    lays = [v for k, v in self._cache.items() if isinstance(k, tuple) and k[0] == "layout"]
+                    lays = self.layouts()
                     lay = lays[0] if lays else self.layout(None)
                     self._mu = lay.interior()
         return self._mu
@@ -239,12 +239,16 @@ class DRRVolume:
         with self._lock:
             lay = self._cache.get(key)
             if lay is None:
-                lay = Layout(_build_layout(self._source, self._shape, perm), perm)
-                self._cache[key] = lay
-                if self._source.convert:  # later layouts copy this one: the HU (and mask) are not needed
-                    flat, strides = _flat(lay.mu)
-                    inv = np.argsort(perm)
-                    self._source = _Source(flat, strides[inv], np.full(3, PAD, dtype=np.int64))
+                lay = self._keep(Layout(_build_layout(self._source, self._shape, perm), perm))
+        return lay
+
+    def _keep(self, lay: Layout) -> Layout:
+        """Cache ``lay`` (the caller holds the lock). The first layout of a volume converted from the HU becomes
+        the source of the later ones: the HU (and mask) are not needed any more."""
+        self._cache[("layout", lay.perm)] = lay
+        if self._source.convert:
+            flat, strides = _flat(lay.mu)
+            self._source = _Source(flat, strides[np.argsort(lay.perm)], np.full(3, PAD, dtype=np.int64))
         return lay
 
     def layouts(self) -> list[Layout]:
@@ -288,15 +292,9 @@ class DRRVolume:
             if got != want_p or not (local.flags.c_contiguous and blocks.flags.c_contiguous):
                 raise InputError(f"stored prefix tables for axes {perm}: {got}, expected {want_p} (C-contiguous)")
             lay.__dict__["prefix"] = (local, blocks)  # the cached_property's slot
-        key = ("layout", perm)
         with self._lock:
-            if key in self._cache:
-                return self._cache[key]
-            self._cache[key] = lay
-            if self._source.convert:  # as layout(): later layouts copy this one, the HU is released
-                flat, strides = _flat(lay.mu)
-                self._source = _Source(flat, strides[np.argsort(perm)], np.full(3, PAD, dtype=np.int64))
-        return lay
+            kept = self._cache.get(("layout", perm))
+            return kept if kept is not None else self._keep(lay)
 
     def at_level(self, level: int) -> DRRVolume:
         """The pyramid level ``level`` of this volume (cached): mu averaged over blocks of voxels.

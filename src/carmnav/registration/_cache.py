@@ -129,13 +129,6 @@ class CacheInfo:
     notes: str = ""
 
 
-def _perm_of(axis) -> tuple[int, int, int]:
-    """The layout axes :meth:`DRRVolume.layout` uses for ``axis`` (None: the stored order)."""
-    if axis is None:
-        return (0, 1, 2)
-    return tuple(a for a in range(3) if a != int(axis)) + (int(axis),)
-
-
 class _StoredLayouts:
     """Mixin of the cached volumes: :meth:`layout` first adopts the layout stored in the entry for those axes
     (its checksums checked then, so a hit reads only the layouts a run uses), else builds it as usual. A damaged
@@ -146,11 +139,14 @@ class _StoredLayouts:
         self._log = log
 
     def layout(self, axis):
-        load = self._stored.pop(_perm_of(axis), None)
+        from carmnav.drr._prepare import _perm  # the axes DRRVolume.layout uses
+
+        perm = _perm(axis)
+        load = self._stored.pop(perm, None)
         if load is not None:
             arrays = load()
             if arrays is not None:
-                self.adopt_layout(arrays[0], _perm_of(axis), arrays[1])
+                self.adopt_layout(arrays[0], perm, arrays[1])
                 self._log["adopted"] += 1
         return super().layout(axis)
 
@@ -552,7 +548,7 @@ def _read_roi(path: Path, key: str):
     return out
 
 
-def cached_roi(labels_path, name, cache_dir, *, label_map=None):
+def cached_roi(labels_path, name, cache_dir):
     """:func:`carmnav.ct.roi` of label ``name`` in the label map file ``labels_path``, from the cache folder
     ``cache_dir`` when stored there, else computed (reading the label map) and stored.
 
@@ -560,8 +556,7 @@ def cached_roi(labels_path, name, cache_dir, *, label_map=None):
     :data:`ROI_VERSION`, stored as
     ``roi-<key>.json`` (written atomically; every float is written with Python's shortest round-trip repr, so the
     ROI read back equals the computed one bit for bit). A hit reads neither the label map nor its voxels. An
-    unreadable or malformed file is replaced. label_map : the :class:`carmnav.ct.LabelMap` of ``labels_path`` if
-    the caller has it already (used on a miss instead of reading the file again).
+    unreadable or malformed file is replaced.
     Returns (ROI, status "hit" or "miss"). Unknown or absent labels raise as :func:`carmnav.ct.roi` does (nothing
     is stored).
     """
@@ -579,8 +574,7 @@ def cached_roi(labels_path, name, cache_dir, *, label_map=None):
             return _read_roi(path, key), "hit"
         except ValueError:
             pass  # rebuilt below, and the file replaced
-    lab = label_map if label_map is not None else load_labels(labels_path)
-    r = roi(lab, name)
+    r = roi(load_labels(labels_path), name)
     data = {"version": ROI_VERSION, "key": key, "source": str(labels_path), "label": repr(name),
             "what": "carmnav ROI of a label map (carmnav.ct.roi; CT frame RAS mm); safe to delete",
             "roi": {"name": r.name, "n_voxels": int(r.n_voxels), "volume_mm3": float(r.volume_mm3),
