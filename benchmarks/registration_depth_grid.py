@@ -171,6 +171,13 @@ def _extent(scene: str) -> None:
                   f"{float((face > -500).mean()):.0%} of it")
 
 
+def _machine() -> str:
+    """The first line's machine, time and load."""
+    return (f"machine: {platform.machine()}, {os.cpu_count()} CPUs, NUMBA_NUM_THREADS="
+            f"{os.environ.get('NUMBA_NUM_THREADS', 'default')}; {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC; "
+            f"load {os.getloadavg()[0]:.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default="phantom", choices=["phantom", "chest"])
@@ -194,14 +201,10 @@ def main() -> None:
         _extent(args.scene)
         return
     if args.compare_methods:
-        print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, NUMBA_NUM_THREADS="
-              f"{os.environ.get('NUMBA_NUM_THREADS', 'default')}; {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} "
-              f"UTC; load {os.getloadavg()[0]:.2f}; one view, {args.n} tuning cases (seed 101) per scene and method")
+        print(f"{_machine()}; one view, {args.n} tuning cases (seed 101) per scene and method")
         _compare_methods(args.compare_methods, args.n)
         return
-    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, NUMBA_NUM_THREADS="
-          f"{os.environ.get('NUMBA_NUM_THREADS', 'default')}; {time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC; "
-          f"load {os.getloadavg()[0]:.2f}; scene {args.scene}, AP 256^2 at 1.2 mm, planning voxel {args.factor:g}x, "
+    print(f"{_machine()}; scene {args.scene}, AP 256^2 at 1.2 mm, planning voxel {args.factor:g}x, "
           f"{args.n} starts within {args.start_mm:g} mm / {args.start_deg:g} deg per row, restarts 0")
     if args.ablation:
         print("ablation on the verdict benchmark's planning CT (grid shift 0.37, 15 HU noise), physics X-rays")
